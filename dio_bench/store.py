@@ -1,0 +1,136 @@
+"""SQLite results store: one row per trial, one per deployment episode, written atomically.
+
+A trial's rows go in one transaction, so a killed run never leaves half a trial; WAL mode and a
+busy timeout let several ``dio-bench run`` processes share one store.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sqlite3
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterator
+
+import pandas as pd
+
+from dio_bench.errors import StoreError
+
+SCHEMA_VERSION = 1
+DEFAULT_PATH = "dio-results.sqlite"
+ENV_VAR = "DIO_BENCH_RESULTS"
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
+CREATE TABLE IF NOT EXISTS trials (
+    trial_id TEXT PRIMARY KEY,
+    scenario TEXT NOT NULL, family TEXT NOT NULL, params TEXT NOT NULL, density REAL,
+    alpha REAL NOT NULL, seed INTEGER NOT NULL, budget TEXT NOT NULL, frames INTEGER NOT NULL,
+    rules TEXT NOT NULL, rules_sha TEXT NOT NULL, spec TEXT NOT NULL,
+    status TEXT NOT NULL CHECK (status IN ('done', 'failed')), error TEXT,
+    summary TEXT, curves TEXT, version TEXT, git_commit TEXT,
+    started TEXT, finished TEXT, wall_s REAL
+);
+CREATE TABLE IF NOT EXISTS episodes (
+    trial_id TEXT NOT NULL REFERENCES trials(trial_id) ON DELETE CASCADE,
+    idx INTEGER NOT NULL, outcome TEXT NOT NULL, length INTEGER NOT NULL, ret REAL NOT NULL,
+    metrics TEXT, PRIMARY KEY (trial_id, idx)
+);
+"""
+
+
+def default_path() -> Path:
+    """``$DIO_BENCH_RESULTS`` or ``dio-results.sqlite`` in the working directory."""
+    return Path(os.environ.get(ENV_VAR) or DEFAULT_PATH)
+
+
+class Store:
+    """The results of every trial run against one SQLite file."""
+
+    def __init__(self, path: str | Path | None = None, timeout_s: float = 60.0):
+        self.path = Path(path) if path is not None else default_path()
+        if self.path.is_dir():
+            raise StoreError(f"results path {self.path} is a directory")
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            self._db = sqlite3.connect(self.path, timeout=timeout_s, isolation_level=None)
+            self._db.execute("PRAGMA journal_mode=WAL")
+            self._db.execute("PRAGMA foreign_keys=ON")
+            with self._tx():
+                for stmt in filter(str.strip, _SCHEMA.split(";")):
+                    self._db.execute(stmt)
+                row = self._db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
+                if row is None:
+                    self._db.execute("INSERT INTO meta VALUES ('schema', ?)", (str(SCHEMA_VERSION),))
+                elif row[0] != str(SCHEMA_VERSION):
+                    raise StoreError(f"results store {self.path} has schema {row[0]}, this "
+                                     f"dio-bench reads schema {SCHEMA_VERSION} (use another --results)")
+        except sqlite3.DatabaseError as err:
+            raise StoreError(f"cannot use results store {self.path}: {err}") from None
+        except OSError as err:
+            raise StoreError(f"cannot open results store {self.path}: {err.strerror}") from None
+
+    @contextmanager
+    def _tx(self) -> Iterator[None]:
+        self._db.execute("BEGIN IMMEDIATE")
+        try:
+            yield
+        except BaseException:
+            self._db.execute("ROLLBACK")
+            raise
+        else:
+            self._db.execute("COMMIT")
+
+    def close(self) -> None:
+        self._db.close()
+
+    def status(self, trial_id: str) -> str | None:
+        """'done', 'failed' or None (never run)."""
+        row = self._db.execute("SELECT status FROM trials WHERE trial_id=?", (trial_id,)).fetchone()
+        return row[0] if row else None
+
+    def done_ids(self) -> set[str]:
+        return {r[0] for r in self._db.execute("SELECT trial_id FROM trials WHERE status='done'")}
+
+    def write(self, row: dict[str, Any], episodes: list[dict[str, Any]] = ()) -> None:
+        """Write (or replace) one trial and its deployment episodes in a single transaction."""
+        cols = ["trial_id", "scenario", "family", "params", "density", "alpha", "seed", "budget",
+                "frames", "rules", "rules_sha", "spec", "status", "error", "summary", "curves",
+                "version", "git_commit", "started", "finished", "wall_s"]
+        values = [json.dumps(row[c]) if isinstance(row.get(c), (dict, list)) else row.get(c)
+                  for c in cols]
+        try:
+            with self._tx():
+                self._db.execute("DELETE FROM episodes WHERE trial_id=?", (row["trial_id"],))
+                self._db.execute(f"INSERT OR REPLACE INTO trials ({','.join(cols)}) "
+                                 f"VALUES ({','.join('?' * len(cols))})", values)
+                self._db.executemany(
+                    "INSERT INTO episodes VALUES (?,?,?,?,?,?)",
+                    [(row["trial_id"], i, e["outcome"], e["length"], e["return"],
+                      json.dumps(e.get("metrics", {}))) for i, e in enumerate(episodes)])
+        except sqlite3.DatabaseError as err:
+            raise StoreError(f"cannot write to results store {self.path}: {err}") from None
+
+    def trials(self, **where: Any) -> pd.DataFrame:
+        """Trials as a DataFrame (JSON columns decoded), filtered by equality on columns."""
+        sql = "SELECT * FROM trials"
+        if where:
+            sql += " WHERE " + " AND ".join(f"{k}=?" for k in where)
+        try:
+            df = pd.read_sql_query(sql, self._db, params=list(where.values()))
+        except (sqlite3.DatabaseError, pd.errors.DatabaseError) as err:
+            raise StoreError(f"cannot read results store {self.path}: {err}") from None
+        for col in ("params", "spec", "summary", "curves"):
+            df[col] = df[col].map(lambda s: json.loads(s) if s else None)
+        return df
+
+    def episodes(self, trial_ids: list[str] | None = None) -> pd.DataFrame:
+        sql = "SELECT * FROM episodes"
+        params: list[str] = []
+        if trial_ids is not None:
+            sql += f" WHERE trial_id IN ({','.join('?' * len(trial_ids))})"
+            params = list(trial_ids)
+        df = pd.read_sql_query(sql, self._db, params=params)
+        df["metrics"] = df["metrics"].map(lambda s: json.loads(s) if s else {})
+        return df

@@ -1,0 +1,1 @@
+"""Scenario families: each module registers its scenarios and gymnasium ids at import."""

@@ -1,0 +1,315 @@
+"""Dynamic obstacles in a gridworld: the paper's working example (section 5).
+
+An agent walks an N x N room (walls included) from the top-left interior cell to a goal in the
+bottom-right interior cell while ``n = round(density * (N-2)**2)`` obstacles wander about. Agent
+and obstacles move *simultaneously*; each obstacle independently stays or steps up/down/left/right
+with probability 1/5 each (a step into a wall or the goal cell stays put; obstacles may share
+cells). The episode ends in exactly one outcome:
+
+- ``success``: the agent enters the goal, reward +1 (terminated);
+- ``failure``: a crash, i.e. the agent's new cell equals an obstacle's new cell, or agent and an
+  obstacle swap cells, reward -1 (terminated);
+- ``timeout``: the battery runs out after ``max_steps`` (default N**2) steps, reward -1 (truncated).
+
+Every step, the last included, also costs -1/N**2 (the cost of living).
+
+Coordinates follow minigrid: ``x`` grows to the right, ``y`` grows *downwards*. Actions are the
+paper's absolute moves A_t = {0: right, 1: up, 2: down, 3: left}.
+
+This module also holds the adapter (:func:`gridworld_facts`) that turns (s_t, a_t) into ground
+ProbLog facts for ``rules/dynamic_obstacles*.pl``, and registers the ``gridworld-*`` scenarios
+and the gymnasium id ``dio_bench/Gridworld-v0``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+from minigrid.core.grid import Grid
+from minigrid.core.mission import MissionSpace
+from minigrid.core.world_object import Ball, Goal
+from minigrid.minigrid_env import MiniGridEnv
+
+from dio_bench.scenarios import FAILURE, SUCCESS, TIMEOUT, Budget, Scenario, register, rule_pack
+
+__all__ = ["GridworldEnv", "gridworld_facts", "ACTION_DELTAS", "OBSTACLE_DELTAS", "VIEW"]
+
+#: agent action -> (dx, dy); 0 right, 1 up, 2 down, 3 left (y grows downwards)
+ACTION_DELTAS = np.array([[1, 0], [0, -1], [0, 1], [-1, 0]], dtype=np.int64)
+#: agent action -> minigrid direction index (0 right, 1 down, 2 left, 3 up), for rendering
+_ACTION_TO_MINIGRID_DIR = (0, 3, 1, 2)
+#: obstacle choices, each with probability 1/5: stay, up, down, left, right
+OBSTACLE_DELTAS = np.array([[0, 0], [0, -1], [0, 1], [-1, 0], [1, 0]], dtype=np.int64)
+#: side of the agent-centred observation window
+VIEW = 7
+_R = VIEW // 2
+#: observation channels of each window cell
+_CHANNELS = ("wall", "obstacle", "obstacles>=2", "goal")
+#: the adapter reports obstacles within this Manhattan distance of the agent
+FACT_RADIUS = 2
+
+
+class GridworldEnv(MiniGridEnv):
+    """N x N room with randomly wandering obstacles (see the module docstring).
+
+    Observation: a flat float32 vector, the paper's S_t = [x, y, d, G]:
+
+    - G: an agent-centred VIEW x VIEW window, *axis-aligned* (north stays up). Minigrid's own view
+      is rotated with the agent's heading, but our actions are absolute moves, so a rotated view
+      would force the policy to learn the rotation before it could map "obstacle to the right" to
+      "don't press right". Each cell has 4 channels: wall (cells outside the grid count as wall),
+      obstacle present, two or more obstacles, goal. Laid out channel-major: ``[c, dy, dx]``.
+    - x, y: the agent's position, normalised to [0, 1] over the interior.
+    - d: one-hot of the agent's direction (minigrid's order: right, down, left, up), the direction
+      of its last move (right at the start).
+
+    Obstacle positions live in ``self.obstacles`` (an ``(n, 2)`` int array of (x, y)), the source
+    of truth; minigrid ``Ball`` objects are placed in ``self.grid`` only when rendering.
+    """
+
+    metadata = {"render_modes": ["human", "rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        size: int = 8,
+        density: float = 0.1,
+        max_steps: int | None = None,
+        render_mode: str | None = None,
+        **kwargs: Any,
+    ):
+        if size < 4:
+            raise ValueError(f"size must be >= 4 (walls included), got {size}")
+        if not 0.0 <= density:
+            raise ValueError(f"density must be >= 0, got {density}")
+        self.size = int(size)
+        self.density = float(density)
+        interior = (self.size - 2) ** 2
+        self.n_obstacles = int(round(self.density * interior))
+        max_steps = int(max_steps) if max_steps is not None else self.size**2
+        super().__init__(
+            mission_space=MissionSpace(mission_func=lambda: "reach the goal, avoid the obstacles"),
+            grid_size=self.size,
+            max_steps=max_steps,
+            see_through_walls=True,
+            agent_view_size=VIEW,
+            render_mode=render_mode,
+            **kwargs,
+        )
+        self.action_space = spaces.Discrete(4)
+        n_obs = len(_CHANNELS) * VIEW * VIEW + 2 + 4
+        self.observation_space = spaces.Box(0.0, 1.0, shape=(n_obs,), dtype=np.float32)
+        self.reward_range = (-1.0 - 1.0 / self.size**2, 1.0)
+        self.goal_pos = (self.size - 2, self.size - 2)
+        self.living_cost = 1.0 / self.size**2
+        # static layers (wall, goal) padded by the view radius; indexed [y, x] (+ _R offset)
+        p = self.size + 2 * _R
+        self._static = np.zeros((2, p, p), dtype=np.float32)
+        self._static[0] = 1.0
+        self._static[0, _R + 1 : _R + self.size - 1, _R + 1 : _R + self.size - 1] = 0.0
+        self._static[1, _R + self.goal_pos[1], _R + self.goal_pos[0]] = 1.0
+        self._norm = 1.0 / max(self.size - 3, 1)
+        self.obstacles = np.zeros((0, 2), dtype=np.int64)
+        self._balls: list[tuple[int, int]] = []
+
+    # ------------------------------------------------------------------ minigrid hooks
+    def _gen_grid(self, width: int, height: int) -> None:
+        self.grid = Grid(width, height)
+        self.grid.wall_rect(0, 0, width, height)
+        self.put_obj(Goal(), *self.goal_pos)
+        self.agent_pos = (1, 1)
+        self.agent_dir = 0
+        self._balls = []
+        # uniform over interior cells except the start and the goal; repetitions allowed
+        m = self.size - 2
+        cells = np.arange(m * m)
+        start, goal = 0, m * m - 1
+        free = cells[(cells != start) & (cells != goal)]
+        idx = free[self.np_random.integers(0, len(free), size=self.n_obstacles)]
+        self.obstacles = np.stack([idx % m + 1, idx // m + 1], axis=1).astype(np.int64)
+        self.mission = "reach the goal, avoid the obstacles"
+
+    def gen_obs(self) -> np.ndarray:  # noqa: D401 - minigrid hook
+        """The flat observation vector (see the class docstring)."""
+        ax, ay = self.agent_pos
+        win = np.zeros((len(_CHANNELS), VIEW, VIEW), dtype=np.float32)
+        win[0] = self._static[0, ay : ay + VIEW, ax : ax + VIEW]
+        win[3] = self._static[1, ay : ay + VIEW, ax : ax + VIEW]
+        if len(self.obstacles):
+            d = self.obstacles - (ax - _R, ay - _R)
+            near = d[((d >= 0) & (d < VIEW)).all(axis=1)]
+            if len(near):
+                counts = np.zeros((VIEW, VIEW), dtype=np.int64)
+                np.add.at(counts, (near[:, 1], near[:, 0]), 1)
+                win[1] = counts >= 1
+                win[2] = counts >= 2
+        tail = np.zeros(6, dtype=np.float32)
+        tail[0] = (ax - 1) * self._norm
+        tail[1] = (ay - 1) * self._norm
+        tail[2 + self.agent_dir] = 1.0
+        return np.concatenate([win.ravel(), tail])
+
+    # ------------------------------------------------------------------ gymnasium API
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        obs, info = super().reset(seed=seed, options=options)
+        return obs, info
+
+    def _interior(self, x: int, y: int) -> bool:
+        return 1 <= x <= self.size - 2 and 1 <= y <= self.size - 2
+
+    def step(self, action):
+        a = int(action)
+        if not 0 <= a < 4:
+            raise ValueError(f"invalid action {action!r}; expected 0..3")
+        self.step_count += 1
+        ax, ay = self.agent_pos
+        dx, dy = ACTION_DELTAS[a]
+        nx, ny = ax + int(dx), ay + int(dy)
+        if not self._interior(nx, ny):  # bump into a wall: stay, no crash
+            nx, ny = ax, ay
+        self.agent_dir = _ACTION_TO_MINIGRID_DIR[a]
+
+        crash = False
+        obst = self.obstacles
+        if len(obst):
+            new = obst + OBSTACLE_DELTAS[self.np_random.integers(0, 5, size=len(obst))]
+            hi = self.size - 2
+            blocked = ((new < 1) | (new > hi)).any(axis=1) | (
+                (new[:, 0] == self.goal_pos[0]) & (new[:, 1] == self.goal_pos[1])
+            )
+            new[blocked] = obst[blocked]
+            same = (new[:, 0] == nx) & (new[:, 1] == ny)
+            swap = (obst[:, 0] == nx) & (obst[:, 1] == ny) & (new[:, 0] == ax) & (new[:, 1] == ay)
+            crash = bool(same.any() or swap.any())
+            self.obstacles = new
+        self.agent_pos = (nx, ny)
+
+        reward = -self.living_cost
+        terminated = truncated = False
+        info: dict[str, Any] = {}
+        if (nx, ny) == self.goal_pos:  # obstacles never enter the goal: no crash possible here
+            reward += 1.0
+            terminated = True
+            info["outcome"] = SUCCESS
+        elif crash:
+            reward -= 1.0
+            terminated = True
+            info["outcome"] = FAILURE
+        elif self.step_count >= self.max_steps:
+            reward -= 1.0
+            truncated = True
+            info["outcome"] = TIMEOUT
+        if self.render_mode == "human":
+            self.render()
+        return self.gen_obs(), float(reward), terminated, truncated, info
+
+    # ------------------------------------------------------------------ rendering
+    def _sync_balls(self) -> None:
+        for x, y in self._balls:
+            self.grid.set(x, y, None)
+        self._balls = [tuple(int(v) for v in c) for c in np.unique(self.obstacles, axis=0)]
+        for x, y in self._balls:
+            self.grid.set(x, y, Ball("blue"))
+
+    def get_full_render(self, highlight, tile_size):
+        """Render the whole grid; highlights the (axis-aligned) observation window."""
+        self._sync_balls()
+        mask = None
+        if highlight:
+            mask = np.zeros((self.width, self.height), dtype=bool)
+            ax, ay = self.agent_pos
+            mask[max(ax - _R, 0) : ax + _R + 1, max(ay - _R, 0) : ay + _R + 1] = True
+        return self.grid.render(tile_size, self.agent_pos, self.agent_dir, highlight_mask=mask)
+
+    def get_pov_render(self, tile_size):
+        self._sync_balls()
+        return super().get_pov_render(tile_size)
+
+
+# ---------------------------------------------------------------------- adapter
+def gridworld_facts(env: gym.Env, action: Any) -> list[str]:
+    """Ground facts of (s_t, a_t) for ``rules/dynamic_obstacles*.pl``, read before the step.
+
+    All coordinates are relative to the agent (agent at (0, 0); x right, y *down*):
+
+    - ``move(DX,DY).``: the agent's effective move after walls, (0,0) when it bumps a wall.
+    - ``obstacle(DX,DY,K).``: the K-th obstacle (K = 1..count) in the cell at offset (DX,DY), for
+      every obstacle within Manhattan distance 2 of the agent. Obstacles sharing a cell get
+      distinct K so that each keeps its own independent move.
+    - ``blocked(DX,DY).``: a cell an obstacle cannot enter (wall or goal), for the cells within
+      Manhattan distance 1 of the agent's target cell (the only ones that matter for a crash).
+    - ``goal_dir(SX,SY).``: the signs of the goal's offset from the agent, SX, SY in {-1,0,1}.
+    """
+    e = env.unwrapped
+    ax, ay = e.agent_pos
+    dx, dy = (int(v) for v in ACTION_DELTAS[int(action)])
+    if not e._interior(ax + dx, ay + dy):
+        dx, dy = 0, 0
+    facts = [f"move({dx},{dy})."]
+    obst = e.obstacles
+    if len(obst):
+        rel = obst - (ax, ay)
+        near = rel[np.abs(rel).sum(axis=1) <= FACT_RADIUS]
+        if len(near):
+            cells, counts = np.unique(near, axis=0, return_counts=True)
+            for (ox, oy), c in zip(cells.tolist(), counts.tolist()):
+                facts.extend(f"obstacle({ox},{oy},{k})." for k in range(1, c + 1))
+    gx, gy = e.goal_pos
+    for cx, cy in ((dx, dy), (dx + 1, dy), (dx - 1, dy), (dx, dy + 1), (dx, dy - 1)):
+        x, y = ax + cx, ay + cy
+        if (cx, cy) != (0, 0) and (not e._interior(x, y) or (x, y) == (gx, gy)):
+            facts.append(f"blocked({cx},{cy}).")
+    facts.append(f"goal_dir({int(np.sign(gx - ax))},{int(np.sign(gy - ay))}).")
+    return facts
+
+
+# ---------------------------------------------------------------------- registration
+if "dio_bench/Gridworld-v0" not in gym.registry:
+    gym.register("dio_bench/Gridworld-v0", entry_point="dio_bench.envs.gridworld:GridworldEnv")
+
+_SMALL = {
+    "smoke": Budget(frames=16_384, seeds=1, deploy_episodes=20, resolution=1024),
+    "nightly": Budget(frames=100_000, seeds=2, deploy_episodes=50, resolution=2048, min_frames=50_000),
+    "full": Budget(frames=300_000, seeds=5, deploy_episodes=100, resolution=4096, min_frames=100_000),
+}
+_LARGE = {
+    "smoke": Budget(frames=16_384, seeds=1, deploy_episodes=10, resolution=1024),
+    "nightly": Budget(frames=250_000, seeds=2, deploy_episodes=30, resolution=4096, min_frames=100_000),
+    "full": Budget(frames=1_000_000, seeds=5, deploy_episodes=100, resolution=8192, min_frames=300_000),
+}
+_PAPER = {
+    "smoke": Budget(frames=16_384, seeds=1, deploy_episodes=5, resolution=1024),
+    "nightly": Budget(frames=500_000, seeds=2, deploy_episodes=20, resolution=8192, min_frames=200_000),
+    "full": Budget(frames=2_000_000, seeds=5, deploy_episodes=50, resolution=16_384, min_frames=500_000),
+}
+
+_SCENARIOS = [
+    ("gridworld-minimal", 8, 0.05, _SMALL,
+     "8x8 room, 5% of interior cells hold a wandering obstacle (the paper's 'minimal' density)."),
+    ("gridworld-intermediate", 8, 0.10, _SMALL,
+     "8x8 room, 10% obstacle density: the default gridworld scenario."),
+    ("gridworld-dense", 8, 0.20, _SMALL,
+     "8x8 room, 20% obstacle density: crashes are frequent, the oracle's shaping matters most."),
+    ("gridworld-large", 16, 0.10, _LARGE,
+     "16x16 room, 10% density: exploration is the obstacle (plain PPO rarely finds the goal)."),
+    ("gridworld-paper", 100, 0.10, _PAPER,
+     "The paper's literal setting: 100x100 room, 10% density (~960 obstacles); far beyond PPO."),
+]
+
+for _name, _size, _density, _budgets, _desc in _SCENARIOS:
+    register(
+        Scenario(
+            name=_name,
+            family="gridworld",
+            description=_desc,
+            make_env=GridworldEnv,
+            params={"size": _size, "density": _density},
+            adapter=gridworld_facts,
+            rules=rule_pack("dynamic_obstacles.pl"),
+            scale=lambda p: p["size"] ** 2,
+            budgets=_budgets,
+            density_param="density",
+        )
+    )
