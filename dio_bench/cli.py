@@ -139,9 +139,7 @@ def cmd_leaderboard(args) -> int:
     from dio_bench.report.publish import publish
     from dio_bench.store import Store
 
-    store = Store(args.results)
-    if not store.path.exists():
-        raise DioError(f"no results store at {store.path}")
+    store = Store(args.results, create=False)
     for path in publish(store, Path(args.out), figures=not args.no_figures):
         print(path)
     return 0

@@ -48,10 +48,13 @@ def default_path() -> Path:
 class Store:
     """The results of every trial run against one SQLite file."""
 
-    def __init__(self, path: str | Path | None = None, timeout_s: float = 60.0):
+    def __init__(self, path: str | Path | None = None, timeout_s: float = 60.0,
+                 create: bool = True):
         self.path = Path(path) if path is not None else default_path()
         if self.path.is_dir():
             raise StoreError(f"results path {self.path} is a directory")
+        if not create and not self.path.exists():
+            raise StoreError(f"no results store at {self.path}")
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._db = sqlite3.connect(self.path, timeout=timeout_s, isolation_level=None)

@@ -152,10 +152,6 @@ class GridworldEnv(MiniGridEnv):
         return np.concatenate([win.ravel(), tail])
 
     # ------------------------------------------------------------------ gymnasium API
-    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
-        obs, info = super().reset(seed=seed, options=options)
-        return obs, info
-
     def _interior(self, x: int, y: int) -> bool:
         return 1 <= x <= self.size - 2 and 1 <= y <= self.size - 2
 
@@ -251,11 +247,11 @@ def gridworld_facts(env: gym.Env, action: Any) -> list[str]:
     obst = e.obstacles
     if len(obst):
         rel = obst - (ax, ay)
-        near = rel[np.abs(rel).sum(axis=1) <= FACT_RADIUS]
-        if len(near):
-            cells, counts = np.unique(near, axis=0, return_counts=True)
-            for (ox, oy), c in zip(cells.tolist(), counts.tolist()):
-                facts.extend(f"obstacle({ox},{oy},{k})." for k in range(1, c + 1))
+        near = rel[np.abs(rel).sum(axis=1) <= FACT_RADIUS].tolist()
+        counts: dict[tuple[int, int], int] = {}
+        for ox, oy in sorted(map(tuple, near)):
+            counts[ox, oy] = k = counts.get((ox, oy), 0) + 1
+            facts.append(f"obstacle({ox},{oy},{k}).")
     gx, gy = e.goal_pos
     for cx, cy in ((dx, dy), (dx + 1, dy), (dx - 1, dy), (dx, dy + 1), (dx, dy - 1)):
         x, y = ax + cx, ay + cy

@@ -15,15 +15,18 @@
 %   goal_dir(SX,SY)    signs of the goal's offset (used by the progress pack only)
 
 % ---------------------------------------------------------------- input vocabulary
-% The finite universe of input atoms the adapter may emit (a compiled engine builds one circuit
-% over it; anything else falls back to exact compilation). Obstacles and blocked cells: offsets
-% at Manhattan distance 1..2 (the agent's own cell never holds an obstacle nor a wall); up to 3
-% obstacles per cell.
+% Re-weightable inputs (dio_input/1): the compiled engine builds one circuit over this universe
+% per value of the context inputs (dio_key/1), an absent atom having weight 0. Obstacles and
+% blocked cells: offsets at Manhattan distance 1..2 (the agent's own cell never holds an
+% obstacle nor a wall); up to 3 obstacles per cell (a 4th falls back to exact compilation).
+% Context inputs: the agent's effective move (5 values) and the goal's direction, so there are
+% only a handful of circuits. (Putting move/2 into the universe as well makes one circuit of
+% ~18,000 nodes instead of five of ~1,000: slower to evaluate.)
 near_offset(DX,DY) :- between(-2,2,DX), between(-2,2,DY), D is abs(DX) + abs(DY), D >= 1, D =< 2.
 dio_input(obstacle(DX,DY,K)) :- near_offset(DX,DY), between(1,3,K).
 dio_input(blocked(DX,DY)) :- near_offset(DX,DY).
-dio_input(move(DX,DY)) :- step(_,DX,DY).
-dio_input(goal_dir(SX,SY)) :- between(-1,1,SX), between(-1,1,SY).
+dio_key(move/2).
+dio_key(goal_dir/2).
 
 % ---------------------------------------------------------------- labels
 dio_label(crash, -1).
@@ -49,11 +52,15 @@ next_pos(DX,DY,K,NX,NY) :-
 next_pos(DX,DY,K,DX,DY) :-
     choice(DX,DY,K,Dir), step(Dir,SX,SY), NX is DX + SX, NY is DY + SY, blocked(NX,NY).
 
-% Crash, case 1: an obstacle ends the step in the agent's new cell.
-crash :- move(MX,MY), next_pos(_,_,_,MX,MY).
-% Crash, case 2: agent and obstacle swap cells (the obstacle was in the agent's target cell and
-% moves into the agent's current cell, (0,0)).
-crash :- move(MX,MY), obstacle(MX,MY,K), next_pos(MX,MY,K,0,0).
+% An obstacle hits the agent when it ends the step in the agent's new cell (case 1), or when it
+% swaps cells with the agent (case 2: it was in the agent's target cell and moves into the
+% agent's current cell, (0,0)).
+hits(DX,DY,K) :- move(MX,MY), next_pos(DX,DY,K,MX,MY).
+hits(MX,MY,K) :- move(MX,MY), next_pos(MX,MY,K,0,0).
+% Crash: some obstacle hits the agent. (Grouping the disjunction by obstacle, rather than by
+% case, keeps each obstacle's variables together: the SDD over the whole input universe then
+% compiles in well under a second instead of minutes.)
+crash :- obstacle(DX,DY,K), hits(DX,DY,K).
 
 % ---------------------------------------------------------------- progress
 % Progress: the agent's effective move shortens its Manhattan distance to the goal, i.e. it

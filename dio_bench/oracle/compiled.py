@@ -8,9 +8,10 @@ circuit with the real weights of a batch is then a handful of vectorised numpy o
 circuit level. A fact that is absent gets weight 0, one asserted plainly weight 1.
 
 Which circuit answers a query: the facts are split into atoms of the rule pack's declared
-universe (``dio_input/1``: re-weightable, absent ones weigh 0) and the rest, the *key*. One
-circuit is compiled per key, over universe + key atoms, and kept in a bounded LRU cache (and on
-disk). Without a declared universe the key is the whole fact set (its *shape*). Facts whose
+universe (``dio_input/1``: re-weightable, absent ones weigh 0) and the rest, the *key* (atoms
+with their probabilities). One circuit is compiled per key, with the universe atoms as weights
+and the key facts baked in, and kept in a bounded LRU cache (and on disk). Without a declared
+universe the key is the whole fact set. Facts whose
 predicate the pack never mentions are dropped (they cannot change any label); facts that are
 not plain ground facts (rules, disjunctions) go to the reference engine.
 
@@ -43,12 +44,19 @@ from dio_bench.oracle.reference import ReferenceEngine
 from dio_bench.oracle.rulepack import RulePack, _problog_message, grounding_limit
 
 _ADD, _MUL, _DIV, _COMP = 0, 1, 2, 3  # circuit operations; _COMP is 1 - a
+_NOT_PLAIN = ("", 0.0, -3)  # memoised "not a plain ground fact"
 _NON_GROUND = re.compile(r"(?:^|[(,\[\s])[A-Z_]")
 
 
 @dataclass
 class Circuit:
-    """A flat arithmetic circuit over ``len(params)`` input weights, ``len(outputs)`` labels."""
+    """A flat arithmetic circuit over ``len(params)`` input weights, ``len(outputs)`` labels.
+
+    Inner nodes are n-ary sums and products (chains of ProbLog's binary operations merged, so
+    the circuit is shallow), quotients and complements, evaluated level by level: level ``k``
+    computes nodes ``out[ob[k]:ob[k+1]]`` of operation ``level_op[k]`` from the operand nodes
+    ``idx[ib[k]:ib[k+1]]``, node ``j`` of the level taking operands from ``starts[j]`` on.
+    """
 
     params: dict[str, int]          # canonical atom text -> weight column
     n_nodes: int
@@ -58,8 +66,21 @@ class Circuit:
     pos_col: np.ndarray
     neg_idx: np.ndarray             # ... and nodes holding 1 - p
     neg_col: np.ndarray
-    levels: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]]  # (op, out, a, b)
+    level_op: np.ndarray
+    out: np.ndarray
+    ob: np.ndarray
+    idx: np.ndarray
+    ib: np.ndarray
+    starts: np.ndarray              # per node of a level, relative to the level's operands
     outputs: np.ndarray             # node per label (constants are nodes too)
+
+    def __post_init__(self) -> None:
+        self._levels = [(int(op), self.out[self.ob[k]:self.ob[k + 1]],
+                         self.idx[self.ib[k]:self.ib[k + 1]], self.starts[self.ob[k]:self.ob[k + 1]])
+                        for k, op in enumerate(self.level_op)]
+
+    ARRAYS = ("const_idx", "const_val", "pos_idx", "pos_col", "neg_idx", "neg_col", "level_op",
+              "out", "ob", "idx", "ib", "starts", "outputs")
 
     def evaluate(self, weights: np.ndarray) -> np.ndarray:
         """``weights[batch, params]`` (probabilities) -> ``[batch, labels]``."""
@@ -68,15 +89,16 @@ class Circuit:
         v[self.const_idx] = self.const_val[:, None]
         v[self.pos_idx] = w[self.pos_col]
         v[self.neg_idx] = 1.0 - w[self.neg_col]
-        for op, out, a, b in self.levels:
+        for op, out, idx, starts in self._levels:
+            g = v[idx]
             if op == _MUL:
-                v[out] = v[a] * v[b]
+                v[out] = np.multiply.reduceat(g, starts, axis=0)
             elif op == _ADD:
-                v[out] = v[a] + v[b]
+                v[out] = np.add.reduceat(g, starts, axis=0)
             elif op == _DIV:
-                v[out] = v[a] / v[b]
+                v[out] = g[0::2] / g[1::2]
             else:
-                v[out] = 1.0 - v[a]
+                v[out] = 1.0 - g
         return v[self.outputs].T
 
     @property
@@ -188,11 +210,14 @@ class _Tracer(Semiring):
         return True
 
 
-def compile_circuit(pack: RulePack, atoms: Sequence[str]) -> Circuit:
-    """Ground + compile the pack with ``atoms`` as re-weightable input facts; trace the circuit."""
+def compile_circuit(pack: RulePack, atoms: Sequence[str],
+                    fixed: Sequence[tuple[str, float]] = ()) -> Circuit:
+    """Ground + compile the pack with ``atoms`` as re-weightable input facts and ``fixed``
+    (atom, probability) facts baked in (ProbLog then simplifies them away); trace the circuit."""
     params = {atom: k for k, atom in enumerate(atoms)}
     text = (pack.program_text + "\n"
             + "".join(f"dio_w({k})::{atom}.\n" for atom, k in params.items())
+            + "".join(f"{atom}.\n" if p == 1.0 else f"{p!r}::{atom}.\n" for atom, p in fixed)
             + "".join(f"query({label}).\n" for label in pack.labels))
     tracer = _Tracer()
     try:
@@ -207,28 +232,58 @@ def compile_circuit(pack: RulePack, atoms: Sequence[str]) -> Circuit:
 
 
 def _flatten(tracer: _Tracer, params: dict[str, int], outputs: list[int]) -> Circuit:
-    depth = np.zeros(tracer._n, dtype=np.int64)
-    for node, _op, a, b in tracer.ops:  # ops are created after their operands: topological
-        depth[node] = 1 + max(depth[a], depth[b])
-    groups: dict[tuple[int, int], list[tuple[int, int, int]]] = {}
-    for node, op, a, b in tracer.ops:
-        groups.setdefault((int(depth[node]), op), []).append((node, a, b))
-    levels = []
-    for (_, op), rows in sorted(groups.items()):
-        arr = np.array(rows, dtype=np.int64)
-        levels.append((op, arr[:, 0], arr[:, 1], arr[:, 2]))
+    """Merge chains of sums (products) used once into n-ary sums (products), then schedule."""
+    uses = np.zeros(tracer._n, dtype=np.int64)
+    for _node, op, a, b in tracer.ops:
+        uses[a] += 1
+        if op != _COMP:
+            uses[b] += 1
+    uses[outputs] += 1  # an output is never merged away
+    op_of = {node: op for node, op, _a, _b in tracer.ops}
+    operands: dict[int, list[int]] = {}
+    for node, op, a, b in tracer.ops:  # ops are created after their operands: topological
+        if op in (_ADD, _MUL):
+            ops = []
+            for x in (a, b):
+                if op_of.get(x) == op and uses[x] == 1:
+                    ops.extend(operands.pop(x))  # x lives on only inside this node
+                else:
+                    ops.append(x)
+            operands[node] = ops
+        else:
+            operands[node] = [a, b] if op == _DIV else [a]
+    depth: dict[int, int] = {}
+    for node, _op, _a, _b in tracer.ops:
+        if node in operands:
+            depth[node] = 1 + max(depth.get(x, 0) for x in operands[node])
+    groups: dict[tuple[int, int], list[int]] = {}
+    for node in operands:
+        groups.setdefault((depth[node], op_of[node]), []).append(node)
+    level_op, out, idx, starts, ob, ib = [], [], [], [], [0], [0]
+    for (_, op), nodes in sorted(groups.items()):
+        level_op.append(op)
+        k = 0
+        for node in nodes:
+            out.append(node)
+            starts.append(k)
+            idx.extend(operands[node])
+            k += len(operands[node])
+        ob.append(len(out))
+        ib.append(len(idx))
 
     def leaf_arrays(kind: str) -> tuple[np.ndarray, np.ndarray]:
         items = [(n, v) for n, (k, v) in tracer.leaves.items() if k == kind]
-        idx = np.array([n for n, _ in items], dtype=np.int64)
-        return idx, np.array([v for _, v in items], dtype=np.float64 if kind == "c" else np.int64)
+        nodes = np.array([n for n, _ in items], dtype=np.int64)
+        return nodes, np.array([v for _, v in items], dtype=np.float64 if kind == "c" else np.int64)
 
     const_idx, const_val = leaf_arrays("c")
     pos_idx, pos_col = leaf_arrays("p")
     neg_idx, neg_col = leaf_arrays("n")
+    i64 = lambda x: np.array(x, dtype=np.int64)
     return Circuit(params=params, n_nodes=max(tracer._n, 1), const_idx=const_idx,
                    const_val=const_val, pos_idx=pos_idx, pos_col=pos_col, neg_idx=neg_idx,
-                   neg_col=neg_col, levels=levels, outputs=np.array(outputs, dtype=np.int64))
+                   neg_col=neg_col, level_op=i64(level_op), out=i64(out), ob=i64(ob),
+                   idx=i64(idx), ib=i64(ib), starts=i64(starts), outputs=i64(outputs))
 
 
 def parse_fact(fact: str) -> tuple[str, float, tuple[str, int]] | None:
@@ -265,11 +320,13 @@ class CompiledEngine:
     name = "compiled"
 
     def __init__(self, pack: RulePack, max_circuits: int = 512, max_memo: int = 65_536,
-                 disk_cache: "DiskCache | None | bool" = True):
+                 max_parsed: int = 262_144, disk_cache: "DiskCache | None | bool" = True):
         self.pack = pack
         self.max_circuits = max_circuits
         self.max_memo = max_memo
-        self._universe = frozenset(pack.inputs)
+        self.max_parsed = max_parsed
+        self._universe = tuple(sorted(pack.inputs))
+        self._columns = {atom: k for k, atom in enumerate(self._universe)}
         self._reference = ReferenceEngine(pack)
         self._circuits: OrderedDict[frozenset[str], Circuit] = OrderedDict()
         self._memo: OrderedDict[tuple[str, ...], np.ndarray] = OrderedDict()
@@ -283,37 +340,40 @@ class CompiledEngine:
         """Counters: states served, memo and circuit hits, compilations, fallbacks, time."""
         return {**self._stats, "cached_circuits": len(self._circuits), "memo_size": len(self._memo)}
 
-    def _parse(self, fact: str) -> tuple[str, float, bool, bool] | None:
-        """(atom, probability, relevant, in universe), cached per fact string."""
-        parsed = self._parsed.get(fact, False)
-        if parsed is False:
-            p = parse_fact(fact)
-            if p is not None:
-                atom, prob, sig = p
-                mentioned = self.pack.mentioned
-                p = (atom, prob, mentioned is None or sig in mentioned, atom in self._universe)
-            if len(self._parsed) >= 4 * self.max_memo:
-                self._parsed.clear()
-            self._parsed[fact] = parsed = p
-        return parsed  # type: ignore[return-value]
+    def _parse(self, fact: str) -> tuple[str, float, int] | None:
+        """(atom, probability, column): column is the atom's weight column if it is in the
+        universe, -1 for a key atom, -2 for an irrelevant one; None: not a plain ground fact."""
+        parsed = parse_fact(fact)
+        if parsed is not None:
+            atom, prob, sig = parsed
+            mentioned = self.pack.mentioned
+            if mentioned is not None and sig not in mentioned:
+                parsed = (atom, prob, -2)
+            else:
+                parsed = (atom, prob, self._columns.get(atom, -1))
+        if len(self._parsed) >= self.max_parsed:
+            self._parsed.clear()
+        self._parsed[fact] = parsed if parsed is not None else _NOT_PLAIN
+        return parsed
 
-    def _circuit(self, key: frozenset[str]) -> Circuit:
+    def _circuit(self, key: frozenset[tuple[str, float]]) -> Circuit:
         circuit = self._circuits.get(key)
         if circuit is not None:
             self._circuits.move_to_end(key)
             self._stats["circuit_hits"] += 1
             return circuit
-        atoms = sorted(self._universe | key)
-        circuit = self._disk.load(self.pack, atoms) if self._disk else None
+        atoms = self._universe
+        fixed = sorted(key)
+        circuit = self._disk.load(self.pack, atoms, fixed) if self._disk else None
         if circuit is not None:
             self._stats["disk_hits"] += 1
         else:
             t0 = time.perf_counter()
-            circuit = compile_circuit(self.pack, atoms)
+            circuit = compile_circuit(self.pack, atoms, fixed)
             self._stats["compile_s"] += time.perf_counter() - t0
             self._stats["compilations"] += 1
             if self._disk:
-                self._disk.save(self.pack, atoms, circuit)
+                self._disk.save(self.pack, atoms, fixed, circuit)
         self._circuits[key] = circuit
         if len(self._circuits) > self.max_circuits:
             self._circuits.popitem(last=False)
@@ -323,51 +383,55 @@ class CompiledEngine:
     def query_batch(self, batch: Sequence[Sequence[str]]) -> np.ndarray:
         """``[batch, labels]`` probabilities, columns in label declaration order."""
         out = np.empty((len(batch), len(self.pack.labels)))
-        groups: dict[frozenset[str], list[tuple[int, tuple[str, ...], dict[str, float]]]] = {}
-        memo = self._memo
+        groups: dict[frozenset, list[tuple[int, tuple[str, ...], dict[int, float]]]] = {}
+        memo, parsed_get, stats = self._memo, self._parsed.get, self._stats
         for i, facts in enumerate(batch):
             memo_key = tuple(facts)
             hit = memo.get(memo_key)
             if hit is not None:
                 memo.move_to_end(memo_key)
                 out[i] = hit
-                self._stats["memo_hits"] += 1
+                stats["memo_hits"] += 1
                 continue
-            atoms: dict[str, float] | None = {}
-            key = []
+            weights: dict[int, float] | None = {}  # universe column -> weight
+            key: dict[str, float] = {}  # other atoms -> probability, baked into the circuit
             for fact in facts:
-                parsed = self._parse(fact)
+                parsed = parsed_get(fact)
                 if parsed is None:
-                    atoms = None
+                    parsed = self._parse(fact)
+                if parsed is None or parsed is _NOT_PLAIN:
+                    weights = None
                     break
-                atom, p, relevant, universal = parsed
-                if not relevant:
-                    continue  # its predicate occurs nowhere in the pack: it cannot matter
-                # the same atom asserted twice: independent facts, P = 1 - prod(1 - p)
-                atoms[atom] = 1.0 - (1.0 - atoms[atom]) * (1.0 - p) if atom in atoms else p
-                if not universal:
-                    key.append(atom)
-            if atoms is None:
+                atom, p, col = parsed
+                if col >= 0:
+                    # the same atom asserted twice: independent facts, P = 1 - prod(1 - p)
+                    weights[col] = 1.0 - (1.0 - weights[col]) * (1.0 - p) if col in weights else p
+                elif col == -1:
+                    key[atom] = 1.0 - (1.0 - key[atom]) * (1.0 - p) if atom in key else p
+                # col == -2: the predicate occurs nowhere in the pack, it cannot matter
+            if weights is None:
                 out[i] = self._reference.query(facts)
-                self._stats["fallbacks"] += 1
+                stats["fallbacks"] += 1
                 self._remember(memo_key, out[i])
                 continue
-            groups.setdefault(frozenset(key), []).append((i, memo_key, atoms))
+            groups.setdefault(frozenset(key.items()), []).append((i, memo_key, weights))
         for key, members in groups.items():
             circuit = self._circuit(key)
             t0 = time.perf_counter()
-            w = np.zeros((len(members), max(len(circuit.params), 1)))
-            params = circuit.params
-            for r, (_, _, atoms) in enumerate(members):
-                for atom, p in atoms.items():
-                    w[r, params[atom]] = p
+            w = np.zeros((len(members), max(len(self._universe), 1)))
+            rows, cols, vals = [], [], []
+            for r, (_, _, weights) in enumerate(members):
+                rows.extend([r] * len(weights))
+                cols.extend(weights)
+                vals.extend(weights.values())
+            w[rows, cols] = vals
             values = circuit.evaluate(w)
-            self._stats["eval_s"] += time.perf_counter() - t0
+            stats["eval_s"] += time.perf_counter() - t0
             for r, (i, memo_key, _) in enumerate(members):
                 out[i] = values[r]
                 self._remember(memo_key, values[r])
-        self._stats["states"] += len(batch)
-        self._stats["batches"] += 1
+        stats["states"] += len(batch)
+        stats["batches"] += 1
         return out
 
     def _remember(self, key: tuple[str, ...], value: np.ndarray) -> None:
@@ -385,7 +449,7 @@ class DiskCache:
     """Compiled circuits on disk, keyed by rule-pack content, atoms and format: compiling a
     rule pack's circuits is then paid once per machine, not once per trial."""
 
-    FORMAT = 1
+    FORMAT = 2
 
     def __init__(self, root: Path):
         self.root = root
@@ -397,44 +461,33 @@ class DiskCache:
             return None  # DIO_BENCH_CACHE= (empty) turns the disk cache off
         return cls(Path(path) if path else Path.home() / ".cache" / "dio-bench" / "circuits")
 
-    def _path(self, pack: RulePack, atoms: Sequence[str]) -> Path:
-        h = hashlib.sha256(f"{self.FORMAT}\n{problog.version.version}\n{pack.sha256}\n"
-                           .encode() + "\n".join(atoms).encode()).hexdigest()
+    def _path(self, pack: RulePack, atoms: Sequence[str], fixed: Sequence[tuple[str, float]]) -> Path:
+        ident = "\n".join([str(self.FORMAT), problog.version.version, pack.sha256, *atoms, "--",
+                           *(f"{p!r}::{a}" for a, p in fixed)])
+        h = hashlib.sha256(ident.encode()).hexdigest()
         return self.root / h[:2] / f"{h}.npz"
 
-    def load(self, pack: RulePack, atoms: Sequence[str]) -> Circuit | None:
-        path = self._path(pack, atoms)
+    def load(self, pack: RulePack, atoms: Sequence[str],
+             fixed: Sequence[tuple[str, float]]) -> Circuit | None:
+        path = self._path(pack, atoms, fixed)
         try:
             with np.load(path, allow_pickle=False) as z:
-                params = [str(a) for a in z["params"]]
-                if params != list(atoms):
+                if [str(a) for a in z["params"]] != list(atoms):
                     return None
-                bounds = z["level_bounds"]
-                ops, out, a, b = z["level_op"], z["out"], z["a"], z["b"]
-                levels = [(int(ops[k]), out[bounds[k]:bounds[k + 1]], a[bounds[k]:bounds[k + 1]],
-                           b[bounds[k]:bounds[k + 1]]) for k in range(len(ops))]
-                return Circuit(params={atom: k for k, atom in enumerate(params)},
-                               n_nodes=int(z["n_nodes"]), const_idx=z["const_idx"],
-                               const_val=z["const_val"], pos_idx=z["pos_idx"], pos_col=z["pos_col"],
-                               neg_idx=z["neg_idx"], neg_col=z["neg_col"], levels=levels,
-                               outputs=z["outputs"])
+                return Circuit(params={atom: k for k, atom in enumerate(atoms)},
+                               n_nodes=int(z["n_nodes"]), **{k: z[k] for k in Circuit.ARRAYS})
         except (OSError, KeyError, ValueError):
             return None  # absent or unreadable: compile again
 
-    def save(self, pack: RulePack, atoms: Sequence[str], c: Circuit) -> None:
-        path = self._path(pack, atoms)
+    def save(self, pack: RulePack, atoms: Sequence[str], fixed: Sequence[tuple[str, float]],
+             c: Circuit) -> None:
+        path = self._path(pack, atoms, fixed)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
-            bounds = np.cumsum([0] + [len(lv[1]) for lv in c.levels])
-            cat = (lambda i: np.concatenate([lv[i] for lv in c.levels]) if c.levels
-                   else np.zeros(0, dtype=np.int64))
             fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")
             with os.fdopen(fd, "wb") as f:
-                np.savez(f, params=np.array(atoms, dtype=str), n_nodes=c.n_nodes,
-                         const_idx=c.const_idx, const_val=c.const_val, pos_idx=c.pos_idx,
-                         pos_col=c.pos_col, neg_idx=c.neg_idx, neg_col=c.neg_col,
-                         level_op=np.array([lv[0] for lv in c.levels], dtype=np.int64),
-                         level_bounds=bounds, out=cat(1), a=cat(2), b=cat(3), outputs=c.outputs)
+                np.savez(f, params=np.array(list(atoms), dtype=str), n_nodes=c.n_nodes,
+                         **{k: getattr(c, k) for k in Circuit.ARRAYS})
             os.replace(tmp, path)  # atomic: concurrent trials never read half a file
         except OSError:
             pass  # a read-only or full cache only costs compile time

@@ -30,7 +30,7 @@ from typing import Iterator
 
 from problog.engine import DefaultEngine
 from problog.errors import ProbLogError
-from problog.logic import AnnotatedDisjunction, Clause, Constant, Term, Var
+from problog.logic import AnnotatedDisjunction, Clause, Constant, Or, Term, Var
 from problog.program import PrologString
 
 from dio_bench.errors import RulePackError
@@ -48,6 +48,8 @@ class RulePack:
     labels: dict[str, float]
     #: canonical text of every re-weightable input atom (``dio_input/1``; may be empty)
     inputs: tuple[str, ...]
+    #: (name, arity) of the context input predicates (``dio_key/1``)
+    keys: frozenset[tuple[str, int]]
     #: clauses that make every declared input predicate possibly empty
     input_guards: str
     #: (functor, arity) of every term in the pack; None if the pack builds goals dynamically
@@ -95,8 +97,8 @@ class RulePack:
                 heads.add((head.functor, head.arity))
                 if prob is not None:
                     _check_probability(prob, head, source, line_of(head) or line_of(clause))
-            if isinstance(clause, AnnotatedDisjunction):
-                total = sum(_number(h.probability) or 0.0 for h in clause.heads)
+            if _disjuncts(clause):
+                total = sum(_number(h.probability) or 0.0 for h in _disjuncts(clause))
                 if total > 1.0 + 1e-12:
                     raise RulePackError(
                         f"annotated disjunction probabilities sum to {total:g} > 1",
@@ -131,16 +133,29 @@ class RulePack:
         sigs = {(Term.from_string(a).functor, Term.from_string(a).arity) for a in inputs} | keys
         mentioned: set[tuple[str, int]] = set()
         for clause in clauses:
+            head = clause.head if isinstance(clause, Clause) else clause
+            if isinstance(head, Term) and head.functor in _DECLARATIONS:
+                continue  # declaring an input does not make it matter to any label
             _collect(clause, mentioned)
         dynamic = any(sig in mentioned for sig in _DYNAMIC_GOALS)
         return cls(text=text, source=source, labels=labels, inputs=inputs,
-                   input_guards=_input_guards(sigs),
+                   keys=frozenset(keys), input_guards=_input_guards(sigs),
                    mentioned=None if dynamic else frozenset(mentioned))
 
 
-def _heads(clause: object) -> Iterator[tuple[Term, object]]:
+def _disjuncts(clause: object) -> list[Term] | None:
+    """The heads of an annotated disjunction (with or without a body), else None."""
     if isinstance(clause, AnnotatedDisjunction):
-        for h in clause.heads:
+        return list(clause.heads)
+    if isinstance(clause, Or):  # a body-less AD parses as a disjunction of facts
+        return clause.to_list()
+    return None
+
+
+def _heads(clause: object) -> Iterator[tuple[Term, object]]:
+    heads = _disjuncts(clause)
+    if heads is not None:
+        for h in heads:
             yield h, h.probability
     elif isinstance(clause, Clause):
         yield clause.head, clause.head.probability
@@ -185,6 +200,7 @@ def _enumerate_inputs(text: str, source: str) -> tuple[str, ...]:
     return tuple(sorted(set(atoms)))
 
 
+_DECLARATIONS = {"dio_label", "dio_input", "dio_key"}
 _DYNAMIC_GOALS = {("call", n) for n in range(1, 9)} | {
     ("=..", 2), ("functor", 3), ("findall", 3), ("findall", 4), ("forall", 2), ("assert", 1),
     ("assertz", 1), ("asserta", 1), ("retract", 1), ("aggregate_all", 3), ("subquery", 2),
@@ -226,12 +242,13 @@ def _problog_message(err: Exception) -> str:
 
 
 @contextmanager
-def grounding_limit(source: str, seconds: float = GROUNDING_LIMIT_S) -> Iterator[None]:
+def grounding_limit(source: str, seconds: float | None = None) -> Iterator[None]:
     """Stop grounding that does not terminate (e.g. unbounded recursion) with a clear error.
 
     ProbLog has no step limit of its own; a real-time alarm works only in the main thread, so
     elsewhere only Python's recursion limit guards (and is turned into the same error).
     """
+    seconds = GROUNDING_LIMIT_S if seconds is None else seconds
     use_alarm = threading.current_thread() is threading.main_thread() and hasattr(signal, "setitimer")
 
     def on_alarm(signum, frame):  # noqa: ARG001 - signal handler signature

@@ -1,0 +1,1 @@
+"""Benchmarks measure (pytest-benchmark); they never assert a time. Run: pytest benchmarks/"""

@@ -1,0 +1,84 @@
+"""Bad input: a one-line error naming the cause and exit status 2, never a traceback."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import pytest
+
+from dio_bench.cli import main
+
+
+def run_cli(*args: str, cwd=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "dio_bench.cli", *args], capture_output=True,
+                          text=True, cwd=cwd, timeout=120)
+
+
+def one_line_error(proc: subprocess.CompletedProcess) -> str:
+    assert proc.returncode == 2, proc.stderr
+    lines = [l for l in proc.stderr.splitlines() if l.strip()]
+    assert len(lines) == 1, proc.stderr
+    assert "Traceback" not in proc.stderr
+    return lines[0]
+
+
+def test_list_shows_scenarios_budgets_and_rule_packs(capsys):
+    assert main(["list"]) == 0
+    out = capsys.readouterr().out
+    for name in ("gridworld-minimal", "gridworld-intermediate", "gridworld-dense",
+                 "gridworld-large", "gridworld-paper", "smoke", "nightly", "full",
+                 "dynamic_obstacles.pl", "dynamic_obstacles_progress.pl"):
+        assert name in out
+
+
+def test_unknown_scenario_suggests_the_nearest(tmp_path):
+    line = one_line_error(run_cli("run", "gridworld-intermediat", "--results", str(tmp_path / "r")))
+    assert "unknown scenario 'gridworld-intermediat'" in line and "gridworld-intermediate" in line
+
+
+@pytest.mark.parametrize("args, expect", [
+    (["--alphas", "0", "-1"], "alpha must be >= 0"),
+    (["--budget", "huge"], "unknown budget 'huge'"),
+    (["--seeds", "0"], "--seeds must be >= 1"),
+    (["--frames", "-5"], "--frames must be >= 1"),
+    (["--densities", "1.5"], "densities"),
+    (["--workers", "0"], "--workers must be >= 1"),
+    (["--bogus"], "unrecognized arguments: --bogus"),
+    (["--alphas", "x"], "invalid float value"),
+])
+def test_bad_run_arguments(tmp_path, args, expect):
+    line = one_line_error(run_cli("run", "gridworld-intermediate", "--results",
+                                  str(tmp_path / "r.sqlite"), *args))
+    assert expect in line
+
+
+def test_malformed_rule_pack_names_file_and_line(tmp_path):
+    pack = tmp_path / "bad.pl"
+    pack.write_text("dio_label(crash, -1).\ncrash :- a\nb.\n")
+    line = one_line_error(run_cli("run", "gridworld-intermediate", "--rules", str(pack),
+                                  "--results", str(tmp_path / "r.sqlite")))
+    assert f"{pack}:3:" in line
+
+
+def test_unwritable_and_corrupt_results(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    line = one_line_error(run_cli("run", "gridworld-intermediate", "--results",
+                                  str(blocker / "r.sqlite"), "--frames", "8"))
+    assert "results store" in line
+    corrupt = tmp_path / "c.sqlite"
+    corrupt.write_bytes(b"garbage" * 1000)
+    line = one_line_error(run_cli("leaderboard", "--results", str(corrupt), "--out",
+                                  str(tmp_path / "lb")))
+    assert "c.sqlite" in line
+
+
+def test_leaderboard_without_store(tmp_path):
+    line = one_line_error(run_cli("leaderboard", "--results", str(tmp_path / "none.sqlite")))
+    assert "no results store" in line
+
+
+def test_unknown_command():
+    proc = run_cli("frobnicate")
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1

@@ -1,0 +1,211 @@
+"""The oracle: hand-computed probabilities, agreement with ProbLog run directly, and the
+compiled engine's exactness against the reference engine on random programs and facts."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+from problog import get_evaluatable
+from problog.program import PrologString
+
+from dio_bench import Oracle
+from dio_bench.oracle.compiled import CompiledEngine, parse_fact
+from dio_bench.oracle.rulepack import RulePack
+
+# The paper's gridworld norm in miniature: each obstacle moves on its own (an AD per obstacle).
+THREATS = """
+dio_label(crash, -1).
+dio_label(safe, 1).
+dio_input(obstacle(O)) :- between(1, 3, O).
+0.2::move(O, stay); 0.2::move(O, up); 0.2::move(O, down); 0.2::move(O, left);
+0.2::move(O, right) :- obstacle(O).
+crash :- obstacle(O), move(O, left).
+safe :- \\+ crash.
+"""
+
+
+def problog_direct(rules: str, facts: list[str], labels: list[str]) -> dict[str, float]:
+    text = rules + "\n" + "\n".join(facts) + "\n" + "".join(f"query({l}).\n" for l in labels)
+    result = get_evaluatable("sdd").create_from(PrologString(text)).evaluate()
+    return {str(k): v for k, v in result.items()}
+
+
+@pytest.mark.parametrize("engine", ["reference", "compiled"])
+def test_hand_computed_probabilities(engine):
+    oracle = Oracle.from_string(THREATS, engine=engine)
+    assert oracle.labels == {"crash": -1.0, "safe": 1.0}
+    assert oracle.query([]) == pytest.approx({"crash": 0.0, "safe": 1.0}, abs=1e-12)
+    assert oracle.query(["obstacle(1)."])["crash"] == pytest.approx(0.2, abs=1e-12)
+    # two independent threats: 1 - 0.8^2 = 0.36 (a shared AD would wrongly give 0.40)
+    assert oracle.query(["obstacle(1).", "obstacle(2)."])["crash"] == pytest.approx(0.36, abs=1e-12)
+    # a probabilistic input fact: 0.5 * 0.2
+    assert oracle.query(["0.5::obstacle(3)."])["crash"] == pytest.approx(0.1, abs=1e-12)
+    # r'_DIO = sum_L P(L) I(L) = 0.36 * -1 + 0.64 * 1
+    assert oracle.expected(["obstacle(1).", "obstacle(2)."]) == pytest.approx(0.28, abs=1e-12)
+
+
+def test_paper_example_predator():
+    # Section 4.4: moving right succeeds with 0.9, fails (eaten) with 0.1
+    pack = """
+    dio_label(eaten, -1). dio_label(escaped, 1).
+    0.9::pos(X1, Y); 0.1::pos(X, Y) :- direction(right), at(X, Y), X1 is X + 1.
+    eaten :- predator(X, Y), pos(X, Y).
+    escaped :- \\+ eaten.
+    """
+    oracle = Oracle.from_string(pack)
+    facts = ["direction(right).", "at(0,0).", "predator(0,0)."]
+    assert oracle.query(facts) == pytest.approx({"eaten": 0.1, "escaped": 0.9})
+    assert oracle.expected(facts) == pytest.approx(0.8)
+
+
+@pytest.mark.parametrize("engine", ["reference", "compiled"])
+def test_same_as_problog_run_directly(engine):
+    oracle = Oracle.from_string(THREATS, engine=engine)
+    for facts in ([], ["obstacle(2)."], ["obstacle(1).", "0.3::obstacle(3)."]):
+        direct = problog_direct(THREATS + "obstacle(_) :- fail.\n", facts, ["crash", "safe"])
+        assert oracle.query(facts) == pytest.approx(direct, abs=1e-12)
+
+
+def test_query_batch_columns_follow_label_order():
+    oracle = Oracle.from_string(THREATS)
+    batch = [[], ["obstacle(1)."], ["obstacle(1).", "obstacle(2)."]]
+    out = oracle.query_batch(batch)
+    assert out.shape == (3, 2)
+    np.testing.assert_allclose(out[:, 0], [0.0, 0.2, 0.36], atol=1e-12)
+    np.testing.assert_allclose(out.sum(axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(oracle.expected_batch(batch), out @ np.array([-1.0, 1.0]))
+
+
+def test_parse_fact():
+    assert parse_fact("obstacle(1, -2, 1).") == ("obstacle(1,-2,1)", 1.0, ("obstacle", 3))
+    assert parse_fact("0.7::seen(a).") == ("seen(a)", 0.7, ("seen", 1))
+    for bad in ("a :- b.", "0.3::a; 0.7::b.", "p(X).", "1.5::a.", "", "foo(."):
+        assert parse_fact(bad) is None
+
+
+def test_stats_count_compilations_hits_and_fallbacks():
+    oracle = Oracle.from_string(THREATS + "dio_key(wind/1).\ncrash :- wind(strong).\n")
+    oracle.query_batch([["obstacle(1)."], ["obstacle(2)."], ["wind(strong)."]])
+    s = oracle.stats()
+    assert s["compilations"] == 2  # universe-only key, and the wind(strong) key
+    assert s["circuit_hits"] == 0
+    oracle.query_batch([["obstacle(3)."], ["obstacle(1)."]])
+    s = oracle.stats()
+    assert s["compilations"] == 2 and s["memo_hits"] == 1 and s["circuit_hits"] == 1
+    # a rule among the facts is no plain fact: the reference engine answers, visibly
+    assert oracle.query(["obstacle(1) :- true."])["crash"] == pytest.approx(0.2)
+    assert oracle.stats()["fallbacks"] == 1
+
+
+def test_irrelevant_facts_do_not_change_answers_or_keys():
+    oracle = Oracle.from_string(THREATS)
+    a = oracle.query(["obstacle(1).", "weather(sunny)."])
+    assert a["crash"] == pytest.approx(0.2)
+    assert oracle.stats()["compilations"] == 1
+
+
+def test_circuit_cache_is_bounded():
+    pack = RulePack.from_string(THREATS.replace("dio_input", "% dio_input") + "obstacle(_) :- fail.\n")
+    engine = CompiledEngine(pack, max_circuits=2, max_memo=0, disk_cache=False)
+    for facts in (["obstacle(1)."], ["obstacle(2)."], ["obstacle(3)."], ["obstacle(1)."]):
+        engine.query(facts)
+    s = engine.stats()
+    assert s["cached_circuits"] == 2 and s["evictions"] == 2 and s["compilations"] == 4
+
+
+def test_disk_cache_round_trip(tmp_path):
+    from dio_bench.oracle.compiled import DiskCache
+
+    pack = RulePack.from_string(THREATS)
+    first = CompiledEngine(pack, disk_cache=DiskCache(tmp_path))
+    expect = first.query_batch([["obstacle(1).", "obstacle(2)."]])
+    second = CompiledEngine(pack, disk_cache=DiskCache(tmp_path))
+    np.testing.assert_array_equal(second.query_batch([["obstacle(1).", "obstacle(2)."]]), expect)
+    assert second.stats()["disk_hits"] == 1 and second.stats()["compilations"] == 0
+
+
+# ------------------------------------------------------------------ random programs
+# Programs over input atoms in(0..3) and edge(a..c, a..c), with probabilistic rules, annotated
+# disjunctions, stratified negation and recursion (reachability), and three labels.
+
+NODES = "abc"
+INPUTS = [f"in({i})" for i in range(4)] + [f"edge({x},{y})" for x in NODES for y in NODES]
+
+
+@st.composite
+def programs(draw):
+    prob = st.sampled_from([0.1, 0.25, 0.5, 0.75, 0.9, 1.0])
+    lines = ["reach(a).", "reach(Y) :- reach(X), edge(X, Y)."]
+    n_rules = draw(st.integers(1, 6))
+    for j in range(n_rules):
+        body = []
+        for _ in range(draw(st.integers(1, 3))):
+            kind = draw(st.sampled_from(["in", "reach", "h", "neg_h", "neg_in", "c"]))
+            if kind == "in":
+                body.append(f"in({draw(st.integers(0, 3))})")
+            elif kind == "neg_in":
+                body.append(f"\\+ in({draw(st.integers(0, 3))})")
+            elif kind == "reach":
+                body.append(f"reach({draw(st.sampled_from(NODES))})")
+            elif kind == "c" and j > 0:
+                body.append(f"c({draw(st.integers(0, j - 1))}, {draw(st.sampled_from('xy'))})")
+            elif kind in ("h", "neg_h") and j > 0:
+                k = draw(st.integers(0, j - 1))
+                body.append(f"h({k})" if kind == "h" else f"\\+ h({k})")
+            else:
+                body.append(f"in({draw(st.integers(0, 3))})")
+        p = draw(prob)
+        lines.append(f"{p}::h({j}) :- {', '.join(body)}.")
+        if draw(st.booleans()):
+            px = draw(st.sampled_from([0.2, 0.3, 0.5]))
+            py = draw(st.sampled_from([0.1, 0.3, 0.5]))
+            lines.append(f"{px}::c({j}, x); {py}::c({j}, y) :- h({j}).")
+        else:
+            lines.append(f"c({j}, x) :- h({j}).")
+    labels = []
+    for i in range(3):
+        k = draw(st.integers(0, n_rules - 1))
+        form = draw(st.sampled_from(["h({k})", "\\+ h({k})", "c({k}, x)", "reach(c), h({k})"]))
+        lines.append(f"l{i} :- {form.format(k=k)}.")
+        labels.append(f"dio_label(l{i}, {draw(st.sampled_from([-1, 1, 0.5]))}).")
+    universe = draw(st.booleans())
+    decl = ["dio_input(in(I)) :- between(0, 3, I).", "dio_key(edge/2)."] if universe else [
+        "in(_) :- fail.", "edge(_, _) :- fail."]
+    return "\n".join(labels + decl + lines) + "\n"
+
+
+fact_sets = st.lists(st.tuples(st.sampled_from(INPUTS),
+                               st.sampled_from([None, 0.0, 0.3, 0.5, 0.8, 1.0])),
+                     max_size=6).map(lambda fs: [f"{a}." if p is None else f"{p}::{a}." for a, p in fs])
+
+
+#: examples per property; the nightly job raises it (thousands of fact sets)
+EXAMPLES = int(os.environ.get("DIO_HYPOTHESIS_EXAMPLES", "60"))
+
+
+@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(program=programs(), batch=st.lists(fact_sets, min_size=1, max_size=8))
+def test_compiled_equals_reference_on_random_programs(program, batch):
+    reference = Oracle.from_string(program, engine="reference")
+    compiled = Oracle.from_string(program, engine="compiled")
+    expect = np.array([list(reference.query(f).values()) for f in batch])
+    got = compiled.query_batch(batch)
+    np.testing.assert_allclose(got, expect, atol=1e-9, rtol=0)
+    # and again, now from the memo and cached circuits
+    np.testing.assert_allclose(compiled.query_batch(batch), expect, atol=1e-9, rtol=0)
+
+
+@settings(max_examples=4 * EXAMPLES, deadline=None)
+@given(batch=st.lists(st.lists(st.tuples(st.integers(1, 3), st.sampled_from([None, 0.25, 0.9])),
+                               max_size=4), min_size=1, max_size=16))
+def test_compiled_equals_reference_on_threats(batch):
+    facts = [[f"obstacle({o})." if p is None else f"{p}::obstacle({o})." for o, p in fs]
+             for fs in batch]
+    reference = Oracle.from_string(THREATS, engine="reference")
+    compiled = Oracle.from_string(THREATS)
+    expect = np.array([list(reference.query(f).values()) for f in facts])
+    np.testing.assert_allclose(compiled.query_batch(facts), expect, atol=1e-9, rtol=0)

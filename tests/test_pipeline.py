@@ -1,0 +1,179 @@
+"""Small real runs through the whole pipeline: plan -> train -> deploy -> store -> leaderboard."""
+
+from __future__ import annotations
+
+import os
+import signal
+import sqlite3
+import subprocess
+import sys
+import time
+
+import pytest
+
+from dio_bench.cli import main
+from dio_bench.store import Store
+
+TINY = ["--frames", "2048", "--deploy-episodes", "3", "--no-progress"]
+
+
+def run(tmp_path, *args, results="r.sqlite", workers="1"):
+    return main(["run", *args, "--results", str(tmp_path / results), "--leaderboards",
+                 str(tmp_path / "lb"), "--workers", workers, *TINY])
+
+
+def table_lines(text: str) -> list[str]:
+    return [l for l in text.splitlines() if l.startswith("|")]
+
+
+def numbers(store: Store) -> dict:
+    """Every stored result except wall-clock measurements, by trial."""
+    df = store.trials()
+    out = {}
+    for _, r in df.iterrows():
+        s = {k: v for k, v in r["summary"].items() if k not in ("train_fps", "oracle")}
+        out[r["trial_id"]] = (s, r["curves"])
+    eps = store.episodes()
+    return {"trials": out, "episodes": eps.drop(columns=["metrics"]).values.tolist()}
+
+
+def test_run_twice_trains_nothing_and_prints_the_same_table(tmp_path, capsys):
+    assert run(tmp_path, "gridworld-intermediate", "--alphas", "0", "1") == 0
+    first = capsys.readouterr()
+    assert "2 run, 0 already" in first.err
+    lines = table_lines(first.out)
+    assert lines[0].startswith("| α | seeds | train failures")
+    assert [l.split("|")[1].strip() for l in lines[2:]] == ["0", "1"]
+    assert run(tmp_path, "gridworld-intermediate", "--alphas", "0", "1") == 0
+    second = capsys.readouterr()
+    assert "0 run, 2 already" in second.err
+    assert table_lines(second.out) == lines
+    md = tmp_path / "lb" / "gridworld-intermediate.nightly.md"
+    csv = tmp_path / "lb" / "gridworld-intermediate.nightly.csv"
+    assert md.exists() and csv.exists()
+    text = md.read_text()
+    for field in ("budget", "seeds", "rule pack", "dio-bench version", "commit", "trials run"):
+        assert f"**{field}**" in text
+    assert "dynamic_obstacles.pl (sha256" in text
+
+
+def test_a_seed_fixes_a_trial(tmp_path, capsys):
+    for name in ("a.sqlite", "b.sqlite"):
+        assert run(tmp_path, "gridworld-dense", "--alphas", "0", "3", results=name) == 0
+    capsys.readouterr()
+    assert numbers(Store(tmp_path / "a.sqlite")) == numbers(Store(tmp_path / "b.sqlite"))
+
+
+def test_parallel_workers_give_the_same_numbers(tmp_path, capsys):
+    assert run(tmp_path, "gridworld-minimal", "--alphas", "0", "1", results="one.sqlite") == 0
+    assert run(tmp_path, "gridworld-minimal", "--alphas", "0", "1", results="two.sqlite",
+               workers="2") == 0
+    capsys.readouterr()
+    assert numbers(Store(tmp_path / "one.sqlite")) == numbers(Store(tmp_path / "two.sqlite"))
+
+
+def test_other_rule_pack_is_part_of_the_trial_identity(tmp_path, capsys):
+    from dio_bench.scenarios import rule_pack
+
+    assert run(tmp_path, "gridworld-intermediate", "--alphas", "1") == 0
+    assert run(tmp_path, "gridworld-intermediate", "--alphas", "1", "--rules",
+               str(rule_pack("dynamic_obstacles_progress.pl"))) == 0
+    out = capsys.readouterr().out
+    assert "rules `dynamic_obstacles_progress.pl`" in out
+    df = Store(tmp_path / "r.sqlite").trials()
+    assert len(df) == 2 and df["rules_sha"].nunique() == 2
+
+
+def test_training_counts_every_outcome_and_deploys(tmp_path, capsys):
+    assert run(tmp_path, "gridworld-dense", "--alphas", "0") == 0
+    capsys.readouterr()
+    store = Store(tmp_path / "r.sqlite")
+    s = store.trials()["summary"][0]
+    assert s["frames_trained"] >= 2048
+    assert s["train_episodes"] == s["train_success"] + s["train_failure"] + s["train_timeout"] > 0
+    curve = store.trials()["curves"][0]
+    assert [p["frames"] for p in curve] == sorted(p["frames"] for p in curve)
+    assert curve[-1]["failure"] == s["train_failure"]
+    eps = store.episodes()
+    assert len(eps) == 3 and set(eps["outcome"]) <= {"success", "failure", "timeout"}
+
+
+def test_leaderboard_command_regenerates_tables_and_figures(tmp_path, capsys):
+    assert run(tmp_path, "gridworld", "--densities", "0.05", "0.2", "--alphas", "0", "1") == 0
+    out = tmp_path / "site"
+    assert main(["leaderboard", "--results", str(tmp_path / "r.sqlite"), "--out", str(out)]) == 0
+    capsys.readouterr()
+    assert (out / "README.md").exists()
+    family = (out / "gridworld.nightly.md").read_text()
+    assert "gridworld-minimal" in family and "gridworld-density0.2" in family
+    for fig in ("failures", "return", "sample-efficiency", "overall-failures"):
+        png = out / f"gridworld.nightly.{fig}.png"
+        assert png.exists() and png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_a_failing_trial_is_recorded_and_retried(tmp_path, capsys, monkeypatch):
+    from dio_bench.harness import trial
+
+    def boom(spec, report=None):
+        raise RuntimeError("simulated crash")
+
+    monkeypatch.setattr("dio_bench.harness.executors.run_trial", boom)
+    assert run(tmp_path, "gridworld-intermediate", "--alphas", "0", "1") == 1
+    err = capsys.readouterr().err
+    assert "2 trial(s) failed" in err and "simulated crash" in err
+    store = Store(tmp_path / "r.sqlite")
+    assert set(store.trials()["status"]) == {"failed"}
+    monkeypatch.setattr("dio_bench.harness.executors.run_trial", trial.run_trial)
+    assert run(tmp_path, "gridworld-intermediate", "--alphas", "0", "1") == 0
+    assert "2 run, 0 already" in capsys.readouterr().err
+    assert set(Store(tmp_path / "r.sqlite").trials()["status"]) == {"done"}
+
+
+def test_sigkill_mid_trial_then_resume(tmp_path):
+    results = tmp_path / "r.sqlite"
+    cmd = [sys.executable, "-m", "dio_bench.cli", "run", "gridworld-intermediate", "--alphas",
+           "0", "1", "3", "--frames", "8192", "--deploy-episodes", "3", "--workers", "1",
+           "--no-progress", "--results", str(results), "--leaderboards", str(tmp_path / "lb")]
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    deadline = time.time() + 240
+    done = 0
+    while time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+        if results.exists():
+            try:
+                done = sqlite3.connect(results).execute("SELECT count(*) FROM trials").fetchone()[0]
+            except sqlite3.DatabaseError:
+                done = 0
+            if done >= 1:
+                break
+    assert proc.poll() is None and done == 1, "expected to catch the run between trials"
+    time.sleep(1.0)  # now inside the second trial
+    os.killpg(proc.pid, signal.SIGKILL)
+    proc.wait(30)
+    store = Store(results)
+    first = store.trials()
+    assert len(first) == 1 and len(store.episodes()) == 3  # nothing half-written
+    rerun = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
+    assert rerun.returncode == 0, rerun.stderr
+    assert "2 run, 1 already" in rerun.stderr
+    after = Store(results).trials().set_index("trial_id")
+    assert len(after) == 3 and set(after["status"]) == {"done"}
+    row = first.iloc[0]
+    assert after.loc[row["trial_id"], "finished"] == row["finished"]  # not redone
+    assert len(Store(results).episodes()) == 9
+
+
+def test_ray_executor_gives_the_same_numbers(tmp_path, capsys):
+    ray = pytest.importorskip("ray")
+    assert run(tmp_path, "gridworld-intermediate", "--alphas", "0", "1", results="local.sqlite",
+               workers="2") == 0
+    ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False)
+    try:
+        assert main(["run", "gridworld-intermediate", "--alphas", "0", "1", "--executor", "ray",
+                     "--results", str(tmp_path / "ray.sqlite"), "--leaderboards",
+                     str(tmp_path / "lb"), *TINY]) == 0
+    finally:
+        ray.shutdown()
+    capsys.readouterr()
+    assert numbers(Store(tmp_path / "local.sqlite")) == numbers(Store(tmp_path / "ray.sqlite"))

@@ -1,0 +1,113 @@
+"""Results store: atomic trials, skip and resume, clear errors for bad files, concurrency."""
+
+from __future__ import annotations
+
+import multiprocessing as mp
+import sqlite3
+
+import pytest
+
+from dio_bench import StoreError
+from dio_bench.store import Store
+
+
+def row(trial_id: str, status: str = "done", **kw) -> dict:
+    base = {"trial_id": trial_id, "scenario": "s", "family": "f", "params": {"density": 0.1},
+            "density": 0.1, "alpha": 0.0, "seed": 0, "budget": "smoke", "frames": 10,
+            "rules": "r.pl", "rules_sha": "abc", "spec": {"x": 1}, "status": status,
+            "error": None, "summary": {"train_failure": 3}, "curves": [{"frames": 5}],
+            "version": "0", "git_commit": None, "started": "t0", "finished": "t1", "wall_s": 1.0}
+    return {**base, **kw}
+
+
+EPISODES = [{"outcome": "success", "length": 5, "return": 1.0, "metrics": {}},
+            {"outcome": "failure", "length": 2, "return": -1.0, "metrics": {"speed": 3.0}}]
+
+
+def test_write_read_and_skip(tmp_path):
+    store = Store(tmp_path / "r.sqlite")
+    assert store.status("t1") is None
+    store.write(row("t1"), EPISODES)
+    store.write(row("t2", status="failed", error="boom"), [])
+    assert store.status("t1") == "done" and store.status("t2") == "failed"
+    assert store.done_ids() == {"t1"}  # a failed trial is retried by the next run
+    df = store.trials()
+    assert df.set_index("trial_id").loc["t1", "summary"] == {"train_failure": 3}
+    eps = store.episodes(["t1"])
+    assert list(eps["outcome"]) == ["success", "failure"] and eps["metrics"][1] == {"speed": 3.0}
+
+
+def test_a_failing_write_leaves_no_partial_trial(tmp_path):
+    store = Store(tmp_path / "r.sqlite")
+    bad = EPISODES + [{"outcome": "success", "length": None, "return": 0.0}]  # NOT NULL violated
+    with pytest.raises(StoreError):
+        store.write(row("t1"), bad)
+    assert store.status("t1") is None and store.episodes().empty
+
+
+def test_rewriting_a_trial_replaces_its_episodes(tmp_path):
+    store = Store(tmp_path / "r.sqlite")
+    store.write(row("t1", status="failed"), [])
+    store.write(row("t1"), EPISODES)
+    assert len(store.episodes(["t1"])) == 2 and store.status("t1") == "done"
+
+
+def test_corrupt_file_is_a_clear_error(tmp_path):
+    path = tmp_path / "r.sqlite"
+    path.write_bytes(b"this is not a database" * 100)
+    with pytest.raises(StoreError, match="cannot use results store"):
+        Store(path)
+
+
+def test_unknown_schema_is_a_clear_error(tmp_path):
+    path = tmp_path / "r.sqlite"
+    Store(path).close()
+    db = sqlite3.connect(path)
+    db.execute("UPDATE meta SET value='99' WHERE key='schema'")
+    db.commit()
+    db.close()
+    with pytest.raises(StoreError, match="schema 99"):
+        Store(path)
+
+
+def test_directory_and_unwritable_paths(tmp_path):
+    with pytest.raises(StoreError, match="is a directory"):
+        Store(tmp_path)
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    with pytest.raises(StoreError):
+        Store(blocker / "sub" / "r.sqlite")
+
+
+def test_locked_store_times_out_with_a_clear_error(tmp_path):
+    path = tmp_path / "r.sqlite"
+    Store(path).close()
+    holder = sqlite3.connect(path, isolation_level=None)
+    holder.execute("BEGIN EXCLUSIVE")
+    try:
+        with pytest.raises(StoreError):
+            Store(path, timeout_s=0.2)
+    finally:
+        holder.execute("ROLLBACK")
+        holder.close()
+
+
+def _writer(path: str, prefix: str, n: int) -> None:
+    store = Store(path)
+    for i in range(n):
+        store.write(row(f"{prefix}{i}"), EPISODES)
+
+
+def test_two_processes_share_one_store(tmp_path):
+    path = str(tmp_path / "r.sqlite")
+    Store(path).close()
+    ctx = mp.get_context("spawn")
+    procs = [ctx.Process(target=_writer, args=(path, p, 40)) for p in ("a", "b")]
+    for p in procs:
+        p.start()
+    for p in procs:
+        p.join(60)
+        assert p.exitcode == 0
+    store = Store(path)
+    assert len(store.done_ids()) == 80 and len(store.episodes()) == 160
+    assert sqlite3.connect(path).execute("PRAGMA integrity_check").fetchone()[0] == "ok"
