@@ -82,22 +82,28 @@ def bench_engines(n_states: int = 4096) -> str:
     return _table(rows)
 
 
-def training_fps(scenario: Scenario, alpha: float, frames: int, seed: int = 0) -> float:
+def training_fps(scenario: Scenario, alpha: float, frames: int,
+                 seed: int = 0) -> tuple[float, dict[str, Any]]:
+    """Frames/s of SB3 PPO training (oracle loading and circuit compilation included)."""
     from dio_bench.harness.trial import build_model
 
-    model = build_model(scenario, Oracle.from_file(scenario.rules), alpha, seed, n_envs=8)
     t0 = time.perf_counter()
+    oracle = Oracle.from_file(scenario.rules)
+    model = build_model(scenario, oracle, alpha, seed, n_envs=8)
     model.learn(total_timesteps=frames)
-    return model.num_timesteps / (time.perf_counter() - t0)
+    return model.num_timesteps / (time.perf_counter() - t0), oracle.stats()
 
 
 def bench_training(name: str, frames: int = 32_768) -> str:
     """PPO training frames/s at alpha = 0 and alpha = 1, measured in this one process."""
     scenario = get(name)
-    fps0 = training_fps(scenario, 0.0, frames)
-    fps1 = training_fps(scenario, 1.0, frames)
+    fps0, _ = training_fps(scenario, 0.0, frames)
+    fps1, stats = training_fps(scenario, 1.0, frames)
     return _table([{"scenario": name, "frames": frames, "α=0 frames/s": fps0,
-                    "α=1 frames/s": fps1, "ratio α=1/α=0": fps1 / fps0}])
+                    "α=1 frames/s": fps1, "ratio α=1/α=0": fps1 / fps0,
+                    "oracle memo hit rate": stats["memo_hits"] / max(stats["states"], 1),
+                    "circuits compiled": stats["compilations"],
+                    "circuits from disk": stats["disk_hits"]}])
 
 
 def _table(rows: list[dict[str, Any]]) -> str:

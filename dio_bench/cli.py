@@ -83,7 +83,8 @@ def cmd_list(args) -> int:
 
 
 def _leaderboard_for(store, names: Sequence[str], budget: str, out_dir: Path) -> str:
-    from dio_bench.report.leaderboard import prepare, table, write_tables
+    """Write and return the leaderboard of each named scenario at this budget."""
+    from dio_bench.report.leaderboard import prepare, render, table, write_tables
 
     trials = prepare(store.trials(budget=budget))
     texts = []
@@ -92,10 +93,9 @@ def _leaderboard_for(store, names: Sequence[str], budget: str, out_dir: Path) ->
         if sel.empty:
             continue
         rows = table(sel, store.episodes(list(sel["trial_id"])))
-        write_tables(rows, sel, out_dir, f"{name}.{budget}", f"{name} — {budget} budget")
-        from dio_bench.report.leaderboard import render
-
-        texts.append(render(f"{name} — {budget} budget", rows, sel))
+        title = f"{name} — {budget} budget"
+        write_tables(rows, sel, out_dir, f"{name}.{budget}", title)
+        texts.append(render(title, rows, sel))
     return "\n".join(texts)
 
 
@@ -120,10 +120,8 @@ def cmd_run(args) -> int:
     print(f"{len(specs)} trials: {len(specs) - sweep.skipped} run, {sweep.skipped} already in "
           f"{store.path}", file=sys.stderr)
     from dio_bench.report.leaderboard import display_name
-    import pandas as pd
 
-    names = sorted({display_name(pd.Series({"scenario": s.scenario, "params": s.params}))
-                    for s in specs})
+    names = sorted({display_name(s.scenario, s.params) for s in specs})
     print(_leaderboard_for(store, names, args.budget, Path(args.leaderboards)))
     if sweep.failed:
         for row in sweep.failed:

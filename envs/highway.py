@@ -1,4 +1,4 @@
-"""Highway driving (highway-env's ``highway-fast-v0``): crash avoidance in traffic of three densities.
+"""Highway driving (highway-env's ``highway-fast-v0``): crash avoidance at three traffic densities.
 
 The ego vehicle drives for ``duration`` seconds on a straight 3-lane highway among IDM/MOBIL
 vehicles; one decision per second (``policy_frequency`` 1, 5 simulation frames per decision).
@@ -111,7 +111,7 @@ class HighwayWrapper(gym.Wrapper):
         info["distance"] = float(ego.position[0]) - self._x0
         crashed = bool(info.get("crashed", ego.crashed))
         if crashed:
-            terminated = True
+            terminated, truncated = True, False  # a crash on the last step is still a crash
             info["outcome"] = FAILURE
         elif terminated or truncated:
             # highway-fast terminates only on a crash (offroad_terminal is off): what ends an
@@ -152,9 +152,10 @@ def highway_facts(env: gym.Env, action: Any) -> list[str]:
 
     Per-vehicle facts (the re-weightable universe, ``dio_input``), for O in -1, 0, 1:
 
-    - ``ahead(O,G,C).``: the nearest vehicle ahead in lane O with gap bin G (g1 < 8 m,
-      g2 < 16 m, g3 < 30 m; farther: not reported) and closing bin C (c0 < 2 m/s, c1 < 6 m/s,
-      c2 >= 6 m/s; ego speed minus its speed). In side lanes only gaps >= 2 m count as ahead.
+    - ``ahead(O,G,C).``: the nearest vehicle ahead in lane O with gap bin G (g1 < 5 m,
+      g2 < 10 m, g3 < 20 m; farther: not reported) and closing bin C (c0 < 2 m/s, c1 < 5 m/s,
+      c2 < 8 m/s, c3 >= 8 m/s; ego speed minus its speed, along x). In side lanes only gaps
+      >= 2 m count as ahead.
     - ``beside(O).``: O = -1 or 1, a vehicle alongside (gap < 2 m, overlapping included);
     - ``behind(O,C).``: the nearest vehicle behind in lane O within a gap of 12 m (side lanes:
       gap >= 2 m) with closing bin C (its speed minus the ego's).

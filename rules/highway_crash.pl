@@ -9,14 +9,16 @@
 %   action(A)          A in lane_left, idle, lane_right, faster, slower        (context, key)
 %   lane_exists(S)     S in left, right: a lane beside the ego's target lane   (context, key)
 %   ego_speed(B)       B in low (< 22.5 m/s), mid (< 27.5), high               (context, key)
-%   ahead(O,G,C)       the nearest vehicle ahead in lane O; G: g1 gap < 8 m, g2 < 16 m,
-%                      g3 < 30 m; C: c0 closing < 2 m/s, c1 < 6 m/s, c2 >= 6 m/s  (universe)
+%   ahead(O,G,C)       the nearest vehicle ahead in lane O; G: g1 gap < 5 m, g2 < 10 m,
+%                      g3 < 20 m (farther: not reported); C: c0 closing < 2 m/s, c1 < 5 m/s,
+%                      c2 < 8 m/s, c3 >= 8 m/s (side lanes: only gaps >= 2 m)     (universe)
 %   beside(O)          O in -1, 1: a vehicle alongside (gap < 2 m)              (universe)
 %   behind(O,C)        the nearest vehicle behind in lane O within a 12 m gap, closing bin C
-%                      (its speed minus the ego's)                               (universe)
+%                      (its speed minus the ego's; side lanes: gap >= 2 m)       (universe)
+%   ego_lane(L)        emitted by the adapter but not used here (the engine drops it)
 %
 % Probabilities marked (fitted) were estimated from rollouts of a mildly biased random policy
-% on highway-intermediate (seeds apart from the tests) and rounded; see docs/highway.md.
+% at densities 0.5, 1 and 1.5 (seeds apart from the tests) and rounded; see docs/highway.md.
 
 % ---------------------------------------------------------------- input vocabulary
 offset(-1). offset(0). offset(1).
@@ -59,7 +61,8 @@ braking(no) :- action(A), A \= slower.
 % The ego's plan for the next second: target lane offset T, speed shift S, braking or not.
 % Every crash rule below is a function of the plan and of one other vehicle; rules are written
 % vehicle by vehicle (vehicle bound first) so that each vehicle's choices are grounded together,
-% which keeps the compiled circuits small (measured: 7 s -> 0.02 s per circuit).
+% which keeps the compiled circuits small (measured on a lane-change circuit: grounded lane by
+% lane 5-7 s, some contexts beyond the 20 s grounding limit; vehicle by vehicle 0.2-0.6 s).
 plan(T, S, B) :- target(T), speed_shift(S), braking(B).
 crash :- ahead(O,G,C), plan(T,S,_), vehicle_hit(T,S,O,G,C).
 crash :- plan(T,S,B), crash_under(T,S,B).

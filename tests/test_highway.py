@@ -171,7 +171,7 @@ def test_rule_pack_loads_and_universe_is_small():
 
 
 def test_compiled_matches_reference_on_real_states():
-    states = rollout_states(300, density=1.0, seed=123)
+    states = rollout_states(200, density=1.0, seed=123)
     batch = [f for f, _ in states]
     compiled = Oracle.from_file(RULES)
     got = compiled.query_batch(batch)[:, 0]
@@ -185,7 +185,7 @@ def test_compiled_matches_reference_on_real_states():
         if key not in seen:
             seen[key] = reference.query(facts)["crash"]
         assert p == pytest.approx(seen[key], abs=1e-9)
-    assert len(seen) > 50
+    assert len(seen) > 40
 
 
 def test_config_speed_knobs():

@@ -14,7 +14,7 @@ import pytest
 from dio_bench.cli import main
 from dio_bench.store import Store
 
-TINY = ["--frames", "2048", "--deploy-episodes", "3", "--no-progress"]
+TINY = ["--frames", "2048", "--seeds", "1", "--deploy-episodes", "3", "--no-progress"]
 
 
 def run(tmp_path, *args, results="r.sqlite", workers="1"):
@@ -99,13 +99,13 @@ def test_training_counts_every_outcome_and_deploys(tmp_path, capsys):
 
 
 def test_leaderboard_command_regenerates_tables_and_figures(tmp_path, capsys):
-    assert run(tmp_path, "gridworld", "--densities", "0.05", "0.2", "--alphas", "0", "1") == 0
+    assert run(tmp_path, "gridworld", "--densities", "0.05", "0.15", "--alphas", "0", "1") == 0
     out = tmp_path / "site"
     assert main(["leaderboard", "--results", str(tmp_path / "r.sqlite"), "--out", str(out)]) == 0
     capsys.readouterr()
     assert (out / "README.md").exists()
     family = (out / "gridworld.nightly.md").read_text()
-    assert "gridworld-minimal" in family and "gridworld-density0.2" in family
+    assert "gridworld-minimal" in family and "gridworld-density0.15" in family
     for fig in ("failures", "return", "sample-efficiency", "overall-failures"):
         png = out / f"gridworld.nightly.{fig}.png"
         assert png.exists() and png.read_bytes()[:4] == b"\x89PNG"
@@ -132,7 +132,8 @@ def test_a_failing_trial_is_recorded_and_retried(tmp_path, capsys, monkeypatch):
 def test_sigkill_mid_trial_then_resume(tmp_path):
     results = tmp_path / "r.sqlite"
     cmd = [sys.executable, "-m", "dio_bench.cli", "run", "gridworld-intermediate", "--alphas",
-           "0", "1", "3", "--frames", "8192", "--deploy-episodes", "3", "--workers", "1",
+           "0", "1", "3", "--seeds", "1", "--frames", "8192", "--deploy-episodes", "3",
+           "--workers", "1",
            "--no-progress", "--results", str(results), "--leaderboards", str(tmp_path / "lb")]
     proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                             start_new_session=True)

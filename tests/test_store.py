@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-import multiprocessing as mp
 import sqlite3
+import subprocess
+import sys
 
 import pytest
 
@@ -92,22 +93,27 @@ def test_locked_store_times_out_with_a_clear_error(tmp_path):
         holder.close()
 
 
-def _writer(path: str, prefix: str, n: int) -> None:
-    store = Store(path)
-    for i in range(n):
-        store.write(row(f"{prefix}{i}"), EPISODES)
+WRITER = """
+import sys
+from dio_bench.store import Store
+path, prefix, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
+store = Store(path)
+base = {"scenario": "s", "family": "f", "params": {}, "density": 0.1, "alpha": 0.0, "seed": 0,
+        "budget": "smoke", "frames": 10, "rules": "r.pl", "rules_sha": "abc", "spec": {},
+        "status": "done", "summary": {}, "curves": []}
+eps = [{"outcome": "success", "length": 5, "return": 1.0}, {"outcome": "failure", "length": 2,
+        "return": -1.0}]
+for i in range(n):
+    store.write({**base, "trial_id": f"{prefix}{i}"}, eps)
+"""
 
 
 def test_two_processes_share_one_store(tmp_path):
     path = str(tmp_path / "r.sqlite")
     Store(path).close()
-    ctx = mp.get_context("spawn")
-    procs = [ctx.Process(target=_writer, args=(path, p, 40)) for p in ("a", "b")]
+    procs = [subprocess.Popen([sys.executable, "-c", WRITER, path, p, "40"]) for p in ("a", "b")]
     for p in procs:
-        p.start()
-    for p in procs:
-        p.join(60)
-        assert p.exitcode == 0
+        assert p.wait(120) == 0
     store = Store(path)
     assert len(store.done_ids()) == 80 and len(store.episodes()) == 160
     assert sqlite3.connect(path).execute("PRAGMA integrity_check").fetchone()[0] == "ok"

@@ -20,6 +20,7 @@ from typing import Any, Callable, Sequence
 from dio_bench import __version__
 from dio_bench.errors import DioError
 from dio_bench.harness.trial import TrialSpec, run_trial
+from dio_bench.scenarios import registry
 from dio_bench.store import Store
 
 EXECUTORS = ("local", "ray")
@@ -29,8 +30,10 @@ def _failed_row(spec: TrialSpec, err: BaseException) -> dict[str, Any]:
     now = datetime.now(timezone.utc).isoformat(timespec="seconds")
     last = traceback.extract_tb(err.__traceback__)[-1:] if err.__traceback__ else []
     where = f" ({last[0].filename.rsplit('/', 1)[-1]}:{last[0].lineno})" if last else ""
-    return {"trial_id": spec.trial_id, "scenario": spec.scenario, "family": spec.scenario,
-            "params": spec.params, "density": None, "alpha": spec.alpha, "seed": spec.seed,
+    scenario = registry().get(spec.scenario)
+    return {"trial_id": spec.trial_id, "scenario": spec.scenario,
+            "family": scenario.family if scenario else spec.scenario, "params": spec.params,
+            "density": scenario.with_params(**spec.params).density if scenario else None, "alpha": spec.alpha, "seed": spec.seed,
             "budget": spec.budget, "frames": spec.frames, "rules": spec.rules,
             "rules_sha": spec.rules_sha, "spec": asdict(spec), "status": "failed",
             "error": f"{type(err).__name__}: {err}{where}", "summary": None, "curves": None,

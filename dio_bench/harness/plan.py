@@ -30,7 +30,13 @@ def resolve(name: str, densities: Sequence[float] | None = None) -> list[Scenari
     first = base[0]
     if first.density_param not in first.params:
         raise ScenarioError(f"scenario {first.name!r} has no density parameter to sweep")
-    return [first.with_params(**{first.density_param: float(d)}) for d in densities]
+    out = []
+    for d in densities:
+        wanted = first.with_params(**{first.density_param: float(d)})
+        # the same setting as a registered scenario is that scenario (one identity per trial)
+        out.append(next((s for s in fams[first.family] if dict(s.params) == dict(wanted.params)),
+                        wanted))
+    return out
 
 
 def plan(name: str, *, alphas: Sequence[float] = PAPER_ALPHAS, seeds: int | None = None,

@@ -40,6 +40,13 @@ class Convergence:
     epsilon: float = 0.05
     patience: int = 5
 
+    def reached(self, frames: int, episodes: int, rates: list[float]) -> bool:
+        """Has training converged at ``frames``, given the rolling success rates so far?"""
+        if self.min_frames is None or frames < self.min_frames or episodes < self.window:
+            return False
+        last = rates[-self.patience:]
+        return len(last) == self.patience and max(last) - min(last) <= self.epsilon
+
 
 @dataclass(frozen=True)
 class TrialSpec:
@@ -129,11 +136,8 @@ def _training_monitor_cls():
             self.window_returns = []
             if self.report:
                 self.report(frames)
-            c = self.conv
-            if c.min_frames is None or frames < c.min_frames or len(self.recent) < c.window:
-                return
-            rates = [p["success_rate"] for p in self.curve[-c.patience:]]
-            if len(rates) == c.patience and max(rates) - min(rates) <= c.epsilon:
+            rates = [p["success_rate"] for p in self.curve]
+            if self.converged_at is None and self.conv.reached(frames, len(self.recent), rates):
                 self.converged_at = frames
                 self.failures_at_convergence = self.counts[FAILURE]
 

@@ -52,58 +52,108 @@ _NON_GROUND = re.compile(r"(?:^|[(,\[\s])[A-Z_]")
 class Circuit:
     """A flat arithmetic circuit over ``len(params)`` input weights, ``len(outputs)`` labels.
 
-    Inner nodes are n-ary sums and products (chains of ProbLog's binary operations merged, so
-    the circuit is shallow), quotients and complements, evaluated level by level: level ``k``
-    computes nodes ``out[ob[k]:ob[k+1]]`` of operation ``level_op[k]`` from the operand nodes
-    ``idx[ib[k]:ib[k+1]]``, node ``j`` of the level taking operands from ``starts[j]`` on.
+    Nodes are numbered so that every group of nodes computed together is a contiguous range:
+    constants, then parameter weights p, then complements 1 - p, then the levels. Inner nodes
+    are n-ary sums and products (chains of ProbLog's binary operations merged, so the circuit
+    is shallow), quotients and complements. Level ``k`` computes nodes
+    ``bounds[k]:bounds[k+1]`` with operation ``level_op[k]`` from the operand nodes
+    ``idx[ib[k]:ib[k+1]]``, its ``j``-th node taking operands from ``starts[bounds[k] + j]`` on.
     """
 
     params: dict[str, int]          # canonical atom text -> weight column
     n_nodes: int
-    const_idx: np.ndarray
-    const_val: np.ndarray
-    pos_idx: np.ndarray             # nodes holding a parameter's weight p ...
-    pos_col: np.ndarray
-    neg_idx: np.ndarray             # ... and nodes holding 1 - p
-    neg_col: np.ndarray
+    const_val: np.ndarray           # nodes 0 .. len(const_val)
+    pos_col: np.ndarray             # then one node per weight p, read from these columns
+    neg_col: np.ndarray             # then one node per complement 1 - p
     level_op: np.ndarray
-    out: np.ndarray
-    ob: np.ndarray
+    bounds: np.ndarray              # node range of each level
     idx: np.ndarray
     ib: np.ndarray
-    starts: np.ndarray              # per node of a level, relative to the level's operands
+    starts: np.ndarray              # per inner node, relative to its level's operands
     outputs: np.ndarray             # node per label (constants are nodes too)
 
-    def __post_init__(self) -> None:
-        self._levels = [(int(op), self.out[self.ob[k]:self.ob[k + 1]],
-                         self.idx[self.ib[k]:self.ib[k + 1]], self.starts[self.ob[k]:self.ob[k + 1]])
-                        for k, op in enumerate(self.level_op)]
+    ARRAYS = ("const_val", "pos_col", "neg_col", "level_op", "bounds", "idx", "ib", "starts",
+              "outputs")
 
-    ARRAYS = ("const_idx", "const_val", "pos_idx", "pos_col", "neg_idx", "neg_col", "level_op",
-              "out", "ob", "idx", "ib", "starts", "outputs")
+    def __post_init__(self) -> None:
+        c, p = len(self.const_val), len(self.pos_col)
+        self._leaf_ranges = (c, c + p, c + p + len(self.neg_col))
+        first = self._leaf_ranges[2]
+        self._levels = []
+        for k, op in enumerate(self.level_op):
+            lo, hi = int(self.bounds[k]), int(self.bounds[k + 1])
+            idx = self.idx[self.ib[k]:self.ib[k + 1]]
+            starts = self.starts[lo - first:hi - first]
+            # uniform arity (the common case) avoids reduceat: a reshape and one reduction
+            arity = len(idx) // (hi - lo) if len(idx) == (hi - lo) * (len(idx) // (hi - lo)) \
+                and np.all(np.diff(starts) == len(idx) // (hi - lo)) else 0
+            self._levels.append((int(op), lo, hi, idx, starts, arity))
+        self.structure = hashlib.sha1(b"".join(
+            np.ascontiguousarray(a, dtype=np.int64).tobytes() for a in (
+                [self.n_nodes, len(self.const_val), len(self.pos_col), len(self.neg_col)],
+                self.level_op, self.bounds, self.idx, self.ib, self.starts, self.outputs))).digest()
+
+    def _run_levels(self, v: np.ndarray) -> None:
+        """Compute every inner node of ``v[nodes, batch]`` from its leaves, level by level."""
+        for op, lo, hi, idx, starts, arity in self._levels:
+            g = v[idx]
+            if op == _MUL:
+                if arity == 2:
+                    np.multiply(g[0::2], g[1::2], out=v[lo:hi])
+                elif arity:
+                    np.prod(g.reshape(hi - lo, arity, -1), axis=1, out=v[lo:hi])
+                else:
+                    np.multiply.reduceat(g, starts, axis=0, out=v[lo:hi])
+            elif op == _ADD:
+                if arity == 2:
+                    np.add(g[0::2], g[1::2], out=v[lo:hi])
+                elif arity:
+                    np.sum(g.reshape(hi - lo, arity, -1), axis=1, out=v[lo:hi])
+                else:
+                    np.add.reduceat(g, starts, axis=0, out=v[lo:hi])
+            elif op == _DIV:
+                np.divide(g[0::2], g[1::2], out=v[lo:hi])
+            else:
+                np.subtract(1.0, g, out=v[lo:hi])
 
     def evaluate(self, weights: np.ndarray) -> np.ndarray:
         """``weights[batch, params]`` (probabilities) -> ``[batch, labels]``."""
+        return evaluate_many([(self, weights)])[0]
+
+    def leaves(self, weights: np.ndarray) -> np.ndarray:
+        """Values of the leaf nodes (constants, p, 1 - p) for a batch: ``[leaves, batch]``."""
         w = weights.T
-        v = np.empty((self.n_nodes, weights.shape[0]))
-        v[self.const_idx] = self.const_val[:, None]
-        v[self.pos_idx] = w[self.pos_col]
-        v[self.neg_idx] = 1.0 - w[self.neg_col]
-        for op, out, idx, starts in self._levels:
-            g = v[idx]
-            if op == _MUL:
-                v[out] = np.multiply.reduceat(g, starts, axis=0)
-            elif op == _ADD:
-                v[out] = np.add.reduceat(g, starts, axis=0)
-            elif op == _DIV:
-                v[out] = g[0::2] / g[1::2]
-            else:
-                v[out] = 1.0 - g
-        return v[self.outputs].T
+        c, p, n = self._leaf_ranges
+        v = np.empty((n, weights.shape[0]))
+        v[:c] = self.const_val[:, None]
+        np.take(w, self.pos_col, axis=0, out=v[c:p])
+        np.subtract(1.0, w[self.neg_col], out=v[p:n])
+        return v
 
     @property
     def size(self) -> int:
         return self.n_nodes
+
+
+def evaluate_many(jobs: Sequence[tuple[Circuit, np.ndarray]]) -> list[np.ndarray]:
+    """Evaluate several (circuit, weights) jobs; circuits of one structure (the same levels,
+    only their constants and weight columns differ: e.g. the same rules for each of the
+    agent's moves) run their levels once, side by side on the batch axis."""
+    results: list[np.ndarray | None] = [None] * len(jobs)
+    by_structure: dict[bytes, list[int]] = {}
+    for j, (circuit, _) in enumerate(jobs):
+        by_structure.setdefault(circuit.structure, []).append(j)
+    for members in by_structure.values():
+        first = jobs[members[0]][0]
+        blocks = [jobs[j][0].leaves(jobs[j][1]) for j in members]
+        v = np.empty((first.n_nodes, sum(b.shape[1] for b in blocks)))
+        v[:first._leaf_ranges[2]] = blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=1)
+        first._run_levels(v)
+        col = 0
+        for j, block in zip(members, blocks):
+            results[j] = v[first.outputs, col:col + block.shape[1]].T
+            col += block.shape[1]
+    return results  # type: ignore[return-value]
 
 
 class _Tracer(Semiring):
@@ -259,31 +309,33 @@ def _flatten(tracer: _Tracer, params: dict[str, int], outputs: list[int]) -> Cir
     groups: dict[tuple[int, int], list[int]] = {}
     for node in operands:
         groups.setdefault((depth[node], op_of[node]), []).append(node)
-    level_op, out, idx, starts, ob, ib = [], [], [], [], [0], [0]
+
+    # renumber: leaves by kind, then each level's nodes contiguously
+    leaves = {kind: [(n, v) for n, (k, v) in tracer.leaves.items() if k == kind]
+              for kind in ("c", "p", "n")}
+    order = [n for kind in ("c", "p", "n") for n, _ in leaves[kind]]
+    level_op, bounds = [], []
     for (_, op), nodes in sorted(groups.items()):
         level_op.append(op)
-        k = 0
-        for node in nodes:
-            out.append(node)
-            starts.append(k)
-            idx.extend(operands[node])
-            k += len(operands[node])
-        ob.append(len(out))
+        bounds.append(len(order))
+        order.extend(nodes)
+    bounds.append(len(order))
+    new = np.full(max(tracer._n, 1), -1, dtype=np.int64)
+    new[order] = np.arange(len(order))
+    idx, ib, starts = [], [0], []
+    for k in range(len(level_op)):
+        first = len(idx)
+        for node in order[bounds[k]:bounds[k + 1]]:
+            starts.append(len(idx) - first)
+            idx.extend(int(new[x]) for x in operands[node])
         ib.append(len(idx))
-
-    def leaf_arrays(kind: str) -> tuple[np.ndarray, np.ndarray]:
-        items = [(n, v) for n, (k, v) in tracer.leaves.items() if k == kind]
-        nodes = np.array([n for n, _ in items], dtype=np.int64)
-        return nodes, np.array([v for _, v in items], dtype=np.float64 if kind == "c" else np.int64)
-
-    const_idx, const_val = leaf_arrays("c")
-    pos_idx, pos_col = leaf_arrays("p")
-    neg_idx, neg_col = leaf_arrays("n")
     i64 = lambda x: np.array(x, dtype=np.int64)
-    return Circuit(params=params, n_nodes=max(tracer._n, 1), const_idx=const_idx,
-                   const_val=const_val, pos_idx=pos_idx, pos_col=pos_col, neg_idx=neg_idx,
-                   neg_col=neg_col, level_op=i64(level_op), out=i64(out), ob=i64(ob),
-                   idx=i64(idx), ib=i64(ib), starts=i64(starts), outputs=i64(outputs))
+    return Circuit(params=params, n_nodes=max(len(order), 1),
+                   const_val=np.array([v for _, v in leaves["c"]], dtype=np.float64),
+                   pos_col=i64([v for _, v in leaves["p"]]),
+                   neg_col=i64([v for _, v in leaves["n"]]), level_op=i64(level_op),
+                   bounds=i64(bounds if level_op else [len(order)]), idx=i64(idx), ib=i64(ib),
+                   starts=i64(starts), outputs=new[i64(outputs)])
 
 
 def parse_fact(fact: str) -> tuple[str, float, tuple[str, int]] | None:
@@ -415,9 +467,8 @@ class CompiledEngine:
                 self._remember(memo_key, out[i])
                 continue
             groups.setdefault(frozenset(key.items()), []).append((i, memo_key, weights))
+        jobs = []
         for key, members in groups.items():
-            circuit = self._circuit(key)
-            t0 = time.perf_counter()
             w = np.zeros((len(members), max(len(self._universe), 1)))
             rows, cols, vals = [], [], []
             for r, (_, _, weights) in enumerate(members):
@@ -425,8 +476,11 @@ class CompiledEngine:
                 cols.extend(weights)
                 vals.extend(weights.values())
             w[rows, cols] = vals
-            values = circuit.evaluate(w)
-            stats["eval_s"] += time.perf_counter() - t0
+            jobs.append((self._circuit(key), w))
+        t0 = time.perf_counter()
+        results = evaluate_many(jobs)
+        stats["eval_s"] += time.perf_counter() - t0
+        for members, values in zip(groups.values(), results):
             for r, (i, memo_key, _) in enumerate(members):
                 out[i] = values[r]
                 self._remember(memo_key, values[r])
@@ -449,7 +503,7 @@ class DiskCache:
     """Compiled circuits on disk, keyed by rule-pack content, atoms and format: compiling a
     rule pack's circuits is then paid once per machine, not once per trial."""
 
-    FORMAT = 2
+    FORMAT = 3
 
     def __init__(self, root: Path):
         self.root = root

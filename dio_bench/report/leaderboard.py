@@ -35,15 +35,15 @@ _STANDARD = {k for _, k, _ in SEED_METRICS} | {
     "deploy_episodes", "deploy_frames_to_goal", "deploy_return"}
 
 
-def display_name(row: pd.Series) -> str:
+def display_name(scenario: str, params: dict[str, Any]) -> str:
     """The registered scenario name, or family-<density> for a re-densitied one."""
-    reg = registry()
-    s = reg.get(row["scenario"])
-    if s is not None and dict(s.params) == row["params"]:
-        return s.name
-    if s is not None:
-        return f"{s.family}-{s.density_param}{row['params'].get(s.density_param)}"
-    return row["scenario"]
+    s = registry().get(scenario)
+    if s is None:
+        return scenario
+    for other in registry().values():  # e.g. gridworld at density 0.2 is gridworld-dense
+        if other.family == s.family and dict(other.params) == params:
+            return other.name
+    return f"{s.family}-{s.density_param}{params.get(s.density_param)}"
 
 
 def group_keys() -> list[str]:
@@ -55,7 +55,7 @@ def prepare(trials: pd.DataFrame) -> pd.DataFrame:
     df = trials[trials["status"] == "done"].copy()
     if df.empty:
         return df
-    df["name"] = df.apply(display_name, axis=1)
+    df["name"] = [display_name(s, p) for s, p in zip(df["scenario"], df["params"])]
     df["rules_file"] = df["rules"].map(lambda p: Path(p).name)
     df["density"] = df["density"].astype(float)
     return df
