@@ -265,10 +265,11 @@ def gridworld_facts(env: gym.Env, action: Any) -> list[str]:
 if "dio_bench/Gridworld-v0" not in gym.registry:
     gym.register("dio_bench/Gridworld-v0", entry_point="dio_bench.envs.gridworld:GridworldEnv")
 
+# full: the paper's 250k frames per run (its Sec. 7), 5 seeds, stopped early at convergence
 _SMALL = {
     "smoke": Budget(frames=32_768, seeds=1, deploy_episodes=20, resolution=1024),
     "nightly": Budget(frames=100_000, seeds=2, deploy_episodes=50, resolution=2048, min_frames=50_000),
-    "full": Budget(frames=300_000, seeds=5, deploy_episodes=100, resolution=4096, min_frames=100_000),
+    "full": Budget(frames=250_000, seeds=5, deploy_episodes=100, resolution=4096, min_frames=100_000),
 }
 _LARGE = {
     "smoke": Budget(frames=16_384, seeds=1, deploy_episodes=10, resolution=1024),
