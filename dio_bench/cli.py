@@ -163,6 +163,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except DioError as err:
         print(f"dio-bench: error: {err}", file=sys.stderr)
         return EXIT_USAGE
+    except BrokenPipeError:  # e.g. `dio-bench list | head`: the reader left, nothing to say
+        sys.stderr.close()
+        return 0
     except KeyboardInterrupt:
         print("dio-bench: interrupted; finished trials are in the store, run again to resume",
               file=sys.stderr)

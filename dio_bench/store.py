@@ -120,6 +120,7 @@ class Store:
         sql = "SELECT * FROM trials"
         if where:
             sql += " WHERE " + " AND ".join(f"{k}=?" for k in where)
+        sql += " ORDER BY scenario, density, alpha, seed, trial_id"  # stable, whatever ran first
         try:
             df = pd.read_sql_query(sql, self._db, params=list(where.values()))
         except (sqlite3.DatabaseError, pd.errors.DatabaseError) as err:
@@ -134,6 +135,6 @@ class Store:
         if trial_ids is not None:
             sql += f" WHERE trial_id IN ({','.join('?' * len(trial_ids))})"
             params = list(trial_ids)
-        df = pd.read_sql_query(sql, self._db, params=params)
+        df = pd.read_sql_query(sql + " ORDER BY trial_id, idx", self._db, params=params)
         df["metrics"] = df["metrics"].map(lambda s: json.loads(s) if s else {})
         return df

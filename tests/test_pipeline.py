@@ -37,6 +37,17 @@ def numbers(store: Store) -> dict:
     return {"trials": out, "episodes": eps.drop(columns=["metrics"]).values.tolist()}
 
 
+def assert_same_numbers(a: Store, b: Store) -> None:
+    na, nb = numbers(a), numbers(b)
+    assert na["trials"].keys() == nb["trials"].keys()
+    for trial_id, (summary, curves) in na["trials"].items():
+        other_summary, other_curves = nb["trials"][trial_id]
+        diff = {k: (v, other_summary.get(k)) for k, v in summary.items() if other_summary.get(k) != v}
+        assert not diff, (trial_id, diff)
+        assert curves == other_curves, trial_id
+    assert na["episodes"] == nb["episodes"]
+
+
 def test_run_twice_trains_nothing_and_prints_the_same_table(tmp_path, capsys):
     assert run(tmp_path, "gridworld-intermediate", "--alphas", "0", "1") == 0
     first = capsys.readouterr()
@@ -61,7 +72,7 @@ def test_a_seed_fixes_a_trial(tmp_path, capsys):
     for name in ("a.sqlite", "b.sqlite"):
         assert run(tmp_path, "gridworld-dense", "--alphas", "0", "3", results=name) == 0
     capsys.readouterr()
-    assert numbers(Store(tmp_path / "a.sqlite")) == numbers(Store(tmp_path / "b.sqlite"))
+    assert_same_numbers(Store(tmp_path / "a.sqlite"), Store(tmp_path / "b.sqlite"))
 
 
 def test_parallel_workers_give_the_same_numbers(tmp_path, capsys):
@@ -69,7 +80,7 @@ def test_parallel_workers_give_the_same_numbers(tmp_path, capsys):
     assert run(tmp_path, "gridworld-minimal", "--alphas", "0", "1", results="two.sqlite",
                workers="2") == 0
     capsys.readouterr()
-    assert numbers(Store(tmp_path / "one.sqlite")) == numbers(Store(tmp_path / "two.sqlite"))
+    assert_same_numbers(Store(tmp_path / "one.sqlite"), Store(tmp_path / "two.sqlite"))
 
 
 def test_other_rule_pack_is_part_of_the_trial_identity(tmp_path, capsys):
@@ -177,4 +188,4 @@ def test_ray_executor_gives_the_same_numbers(tmp_path, capsys):
     finally:
         ray.shutdown()
     capsys.readouterr()
-    assert numbers(Store(tmp_path / "local.sqlite")) == numbers(Store(tmp_path / "ray.sqlite"))
+    assert_same_numbers(Store(tmp_path / "local.sqlite"), Store(tmp_path / "ray.sqlite"))

@@ -71,4 +71,5 @@ def test_convergence_criterion():
     assert not c.reached(2000, 50, [0.5, 0.5])              # not enough checkpoints
     assert not c.reached(2000, 50, [0.2, 0.5, 0.6, 0.7])    # still improving
     assert c.reached(2000, 50, [0.2, 0.70, 0.72, 0.74])     # stable within epsilon
+    assert not c.reached(2000, 50, [0.0, 0.0, 0.0])         # never succeeded: not converged
     assert not Convergence().reached(10**9, 10**6, [0.9] * 10)  # min_frames None: never stop

@@ -10,11 +10,13 @@ from __future__ import annotations
 import multiprocessing as mp
 import os
 import queue as queue_mod
+import subprocess
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from dataclasses import asdict
 from datetime import datetime, timezone
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from dio_bench import __version__
@@ -24,6 +26,18 @@ from dio_bench.scenarios import registry
 from dio_bench.store import Store
 
 EXECUTORS = ("local", "ray")
+
+
+def code_version() -> str | None:
+    """The commit of the code that runs, ``-dirty`` when it has uncommitted changes (taken
+    once by the driver, when a sweep starts: its workers run the code imported then)."""
+    try:
+        out = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=12"],
+                             capture_output=True, text=True, timeout=5,
+                             cwd=Path(__file__).resolve().parent)
+        return out.stdout.strip() or None
+    except (OSError, subprocess.SubprocessError):
+        return None  # not a git checkout (an installed wheel): the version still identifies it
 
 
 def _failed_row(spec: TrialSpec, err: BaseException) -> dict[str, Any]:
@@ -64,9 +78,11 @@ class Sweep:
         self.skipped = len(self.specs) - len(self.pending)
         self.failed: list[dict[str, Any]] = []
         self.progress = progress
+        self.commit = code_version()
 
     def _finish(self, row: dict[str, Any]) -> None:
         episodes = row.pop("episodes", [])
+        row["git_commit"] = self.commit
         self.store.write(row, episodes)
         if row["status"] == "failed":
             self.failed.append(row)

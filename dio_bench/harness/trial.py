@@ -6,19 +6,19 @@ only. A seed fixes the trial: the same spec twice gives the same numbers.
 
 Convergence criterion (configurable in :class:`Convergence`): every ``resolution`` frames the
 success rate over the last ``window`` training episodes is recorded; after ``min_frames`` the
-trial has converged when the last ``patience`` such rates lie within ``epsilon`` of each other.
+trial has converged when the last ``patience`` such rates lie within ``epsilon`` of each other
+and are not all zero (a policy that has never reached the goal has not converged, it has not
+started: it keeps training until the budget is spent).
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
-import subprocess
 import time
 from collections import deque
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
-from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -45,7 +45,8 @@ class Convergence:
         if self.min_frames is None or frames < self.min_frames or episodes < self.window:
             return False
         last = rates[-self.patience:]
-        return len(last) == self.patience and max(last) - min(last) <= self.epsilon
+        return (len(last) == self.patience and max(last) - min(last) <= self.epsilon
+                and max(last) > 0.0)
 
 
 @dataclass(frozen=True)
@@ -76,15 +77,6 @@ class TrialSpec:
 
     def label(self) -> str:
         return f"{self.scenario} α={self.alpha:g} seed={self.seed}"
-
-
-def _git_commit() -> str | None:
-    try:
-        out = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
-                             text=True, timeout=5, cwd=Path(__file__).resolve().parent)
-        return out.stdout.strip() or None
-    except (OSError, subprocess.SubprocessError):
-        return None
 
 
 def _training_monitor_cls():
@@ -212,7 +204,7 @@ def run_trial(spec: TrialSpec, report: Callable[[int], None] | None = None) -> d
         "params": dict(spec.params), "density": scenario.density, "alpha": spec.alpha,
         "seed": spec.seed, "budget": spec.budget, "frames": spec.frames, "rules": spec.rules,
         "rules_sha": spec.rules_sha, "spec": asdict(spec), "status": "done", "error": None,
-        "summary": summary, "curves": curve, "version": __version__, "git_commit": _git_commit(),
+        "summary": summary, "curves": curve, "version": __version__, "git_commit": None,
         "started": started.isoformat(timespec="seconds"),
         "finished": finished.isoformat(timespec="seconds"),
         "wall_s": time.perf_counter() - t0, "episodes": episodes,

@@ -44,6 +44,7 @@ from dio_bench.oracle.reference import ReferenceEngine
 from dio_bench.oracle.rulepack import RulePack, _problog_message, grounding_limit
 
 _ADD, _MUL, _DIV, _COMP = 0, 1, 2, 3  # circuit operations; _COMP is 1 - a
+_NARY = {_ADD: (np.add, np.sum), _MUL: (np.multiply, np.prod)}
 _NOT_PLAIN = ("", 0.0, -3)  # memoised "not a plain ground fact"
 _NON_GROUND = re.compile(r"(?:^|[(,\[\s])[A-Z_]")
 
@@ -96,25 +97,19 @@ class Circuit:
     def _run_levels(self, v: np.ndarray) -> None:
         """Compute every inner node of ``v[nodes, batch]`` from its leaves, level by level."""
         for op, lo, hi, idx, starts, arity in self._levels:
-            g = v[idx]
-            if op == _MUL:
+            g, dest = v[idx], v[lo:hi]
+            if op in _NARY:
+                ufunc, reduce = _NARY[op]
                 if arity == 2:
-                    np.multiply(g[0::2], g[1::2], out=v[lo:hi])
+                    ufunc(g[0::2], g[1::2], out=dest)
                 elif arity:
-                    np.prod(g.reshape(hi - lo, arity, -1), axis=1, out=v[lo:hi])
+                    reduce(g.reshape(hi - lo, arity, -1), axis=1, out=dest)
                 else:
-                    np.multiply.reduceat(g, starts, axis=0, out=v[lo:hi])
-            elif op == _ADD:
-                if arity == 2:
-                    np.add(g[0::2], g[1::2], out=v[lo:hi])
-                elif arity:
-                    np.sum(g.reshape(hi - lo, arity, -1), axis=1, out=v[lo:hi])
-                else:
-                    np.add.reduceat(g, starts, axis=0, out=v[lo:hi])
+                    ufunc.reduceat(g, starts, axis=0, out=dest)
             elif op == _DIV:
-                np.divide(g[0::2], g[1::2], out=v[lo:hi])
+                np.divide(g[0::2], g[1::2], out=dest)
             else:
-                np.subtract(1.0, g, out=v[lo:hi])
+                np.subtract(1.0, g, out=dest)
 
     def evaluate(self, weights: np.ndarray) -> np.ndarray:
         """``weights[batch, params]`` (probabilities) -> ``[batch, labels]``."""

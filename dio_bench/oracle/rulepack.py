@@ -256,7 +256,8 @@ def grounding_limit(source: str, seconds: float | None = None) -> Iterator[None]
 
     old = signal.signal(signal.SIGALRM, on_alarm) if use_alarm else None
     if use_alarm:
-        signal.setitimer(signal.ITIMER_REAL, seconds)
+        # re-fire every half second: ProbLog may swallow the first interruption somewhere
+        signal.setitimer(signal.ITIMER_REAL, seconds, 0.5)
     try:
         yield
     except _GroundingTimeout:
@@ -271,5 +272,5 @@ def grounding_limit(source: str, seconds: float | None = None) -> Iterator[None]
             signal.signal(signal.SIGALRM, old)
 
 
-class _GroundingTimeout(Exception):
-    pass
+class _GroundingTimeout(BaseException):
+    """A BaseException, so that no ``except Exception`` inside ProbLog can swallow it."""

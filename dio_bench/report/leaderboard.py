@@ -159,6 +159,9 @@ def atomic_write(path: Path, text: str) -> None:
     try:
         with os.fdopen(fd, "w") as f:
             f.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a table is for everyone to read
         os.replace(tmp, path)
     except BaseException:
         if os.path.exists(tmp):
