@@ -135,7 +135,8 @@ def markdown(rows: pd.DataFrame) -> str:
 
 def provenance(trials: pd.DataFrame) -> dict[str, str]:
     specs = list(trials["spec"])
-    commits = sorted({c for c in trials["git_commit"] if c}) or ["unknown"]
+    commits = sorted({c for c in trials["git_commit"] if c}) or [
+        "unknown (run from an installed copy: see the version)"]
     return {
         "budget": ", ".join(sorted(set(trials["budget"]))),
         "frames per trial (budget)": ", ".join(str(f) for f in sorted(set(trials["frames"]))),
