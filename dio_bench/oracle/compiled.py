@@ -125,10 +125,6 @@ class Circuit:
         np.subtract(1.0, w[self.neg_col], out=v[p:n])
         return v
 
-    @property
-    def size(self) -> int:
-        return self.n_nodes
-
 
 def evaluate_many(jobs: Sequence[tuple[Circuit, np.ndarray]]) -> list[np.ndarray]:
     """Evaluate several (circuit, weights) jobs; circuits of one structure (the same levels,

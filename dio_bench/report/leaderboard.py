@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from dio_bench import __version__
-from dio_bench.report.stats import iqm, mean_std, probability_of_improvement
+from dio_bench.report.stats import Estimate, iqm, mean_std, probability_of_improvement
 from dio_bench.scenarios import FAILURE, SUCCESS, registry
 
 #: (column title, summary key, lower is better) — aggregated over seeds as IQM [CI]
@@ -46,8 +46,8 @@ def display_name(scenario: str, params: dict[str, Any]) -> str:
     return f"{s.family}-{s.density_param}{params.get(s.density_param)}"
 
 
-def group_keys() -> list[str]:
-    return ["name", "family", "density", "rules_file", "rules_sha", "budget", "frames"]
+#: one table section per distinct combination of these
+GROUP_KEYS = ["name", "family", "density", "rules_file", "rules_sha", "budget", "frames"]
 
 
 def prepare(trials: pd.DataFrame) -> pd.DataFrame:
@@ -67,12 +67,12 @@ def table(trials: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
     rows: list[dict[str, Any]] = []
     if df.empty:
         return pd.DataFrame(rows)
-    for key, group in df.groupby(group_keys(), sort=True, dropna=False):
+    for key, group in df.groupby(GROUP_KEYS, sort=True, dropna=False):
         base = group[group["alpha"] == 0.0]
         extra = sorted({k for s in group["summary"] for k in s if k.startswith("deploy_")} - _STANDARD)
         for alpha, g in group.groupby("alpha", sort=True):
             summaries = list(g["summary"])
-            row: dict[str, Any] = dict(zip(group_keys(), key))
+            row: dict[str, Any] = dict(zip(GROUP_KEYS, key))
             row.update({"alpha": float(alpha), "seeds": len(g),
                         "converged": sum(bool(s["converged"]) for s in summaries)})
             for title, k, lower in SEED_METRICS:
@@ -104,8 +104,6 @@ def table(trials: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
 
 
 def _ci(row: pd.Series, k: str, fmt: str) -> str:
-    from dio_bench.report.stats import Estimate
-
     return Estimate(row[k], row[f"{k}_lo"], row[f"{k}_hi"], int(row[f"{k}_n"])).cell(fmt)
 
 
