@@ -36,7 +36,9 @@ class Estimate:
 
 
 def _clean(values) -> np.ndarray:
-    return np.asarray([v for v in values if v is not None and not np.isnan(v)], dtype=np.float64)
+    """The finite values, sorted: so that resampling does not depend on which seed ran first."""
+    return np.sort(np.asarray([v for v in values if v is not None and not np.isnan(v)],
+                              dtype=np.float64))
 
 
 def iqm_point(x: np.ndarray, axis: int = -1) -> np.ndarray:
