@@ -34,22 +34,45 @@ def _check(alpha: float, scale: float) -> None:
         raise DioError(f"the scale S must be > 0, got {scale:g}")
 
 
+class _Shaper:
+    """What both wrappers share: the oracle's answers for a batch of (s_t, a_t) -> r' and info."""
+
+    def __init__(self, oracle: Oracle, adapter: Adapter, alpha: float, scale: float):
+        _check(alpha, scale)
+        self.oracle, self.adapter, self.alpha, self.scale = oracle, adapter, alpha, scale
+        self._labels = list(oracle.labels)
+        self._indicators = oracle.indicators
+
+    def ask(self, envs, actions) -> np.ndarray | None:
+        """Label probabilities of each (env state, action), before stepping; None at alpha 0."""
+        if not self.alpha:
+            return None
+        return self.oracle.query_batch([self.adapter(e, a) for e, a in zip(envs, actions)])
+
+    def shape(self, r_rl: np.ndarray, probs: np.ndarray | None, infos) -> np.ndarray:
+        """Shaped rewards; fills each info with r_rl, r_dio and (when asked) dio_p."""
+        r_prime = probs @ self._indicators if probs is not None else np.zeros(len(r_rl))
+        for i, info in enumerate(infos):
+            info["r_rl"] = float(r_rl[i])
+            info["r_dio"] = float(r_prime[i] / self.scale)
+            if probs is not None:
+                info["dio_p"] = dict(zip(self._labels, probs[i].tolist()))
+        return translate(np.asarray(r_rl, dtype=np.float64), r_prime, self.alpha, self.scale)
+
+
 class DIOReward(gym.Wrapper):
     """Shape one environment's reward with an oracle (any RL algorithm can train on it)."""
 
     def __init__(self, env: gym.Env, oracle: Oracle, adapter: Adapter, alpha: float, scale: float):
         super().__init__(env)
-        _check(alpha, scale)
-        self.oracle, self.adapter, self.alpha, self.scale = oracle, adapter, alpha, scale
+        self._shaper = _Shaper(oracle, adapter, alpha, scale)
 
     def step(self, action):
-        probs = self.oracle.query(self.adapter(self.env.unwrapped, action)) if self.alpha else None
+        probs = self._shaper.ask([self.env.unwrapped], [action])
         obs, r_rl, terminated, truncated, info = self.env.step(action)
-        r_prime = sum(p * self.oracle.labels[k] for k, p in probs.items()) if probs else 0.0
-        info = {**info, "r_rl": float(r_rl), "r_dio": r_prime / self.scale}
-        if probs is not None:
-            info["dio_p"] = probs
-        return obs, translate(r_rl, r_prime, self.alpha, self.scale), terminated, truncated, info
+        info = dict(info)
+        reward = self._shaper.shape(np.array([r_rl], dtype=np.float64), probs, [info])[0]
+        return obs, float(reward), terminated, truncated, info
 
 
 class VecDIOReward(VecEnvWrapper):
@@ -61,36 +84,22 @@ class VecDIOReward(VecEnvWrapper):
 
     def __init__(self, venv: VecEnv, oracle: Oracle, adapter: Adapter, alpha: float, scale: float):
         super().__init__(venv)
-        _check(alpha, scale)
-        self.oracle, self.adapter, self.alpha, self.scale = oracle, adapter, alpha, scale
+        self._shaper = _Shaper(oracle, adapter, alpha, scale)
         inner = venv
         while not isinstance(inner, DummyVecEnv):
             if not isinstance(inner, VecEnvWrapper):
                 raise DioError("VecDIOReward needs a DummyVecEnv (the adapter reads env state)")
             inner = inner.venv
         self._envs = [e.unwrapped for e in inner.envs]
-        self._labels = list(oracle.labels)
-        self._indicators = oracle.indicators
         self._probs: np.ndarray | None = None
 
     def step_async(self, actions: np.ndarray) -> None:
-        if self.alpha:
-            facts = [self.adapter(env, a) for env, a in zip(self._envs, actions)]
-            self._probs = self.oracle.query_batch(facts)
+        self._probs = self._shaper.ask(self._envs, actions)
         self.venv.step_async(actions)
 
     def step_wait(self):
         obs, r_rl, dones, infos = self.venv.step_wait()
-        if self._probs is not None:
-            r_prime = self._probs @ self._indicators
-        else:
-            r_prime = np.zeros_like(r_rl, dtype=np.float64)
-        for i, info in enumerate(infos):
-            info["r_rl"] = float(r_rl[i])
-            info["r_dio"] = float(r_prime[i] / self.scale)
-            if self._probs is not None:
-                info["dio_p"] = dict(zip(self._labels, self._probs[i].tolist()))
-        shaped = translate(r_rl.astype(np.float64), r_prime, self.alpha, self.scale)
+        shaped = self._shaper.shape(r_rl, self._probs, infos)
         self._probs = None
         return obs, shaped.astype(np.float32), dones, infos
 

@@ -11,18 +11,14 @@ import multiprocessing as mp
 import os
 import queue as queue_mod
 import subprocess
-import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-from dataclasses import asdict
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from dio_bench import __version__
 from dio_bench.errors import DioError
-from dio_bench.harness.trial import TrialSpec, run_trial
-from dio_bench.scenarios import registry
+from dio_bench.harness.trial import TrialSpec, run_trial, trial_row
 from dio_bench.store import Store
 
 EXECUTORS = ("local", "ray")
@@ -46,18 +42,10 @@ def code_version() -> str | None:
 
 
 def _failed_row(spec: TrialSpec, err: BaseException) -> dict[str, Any]:
-    now = datetime.now(timezone.utc).isoformat(timespec="seconds")
     last = traceback.extract_tb(err.__traceback__)[-1:] if err.__traceback__ else []
     where = f" ({last[0].filename.rsplit('/', 1)[-1]}:{last[0].lineno})" if last else ""
-    scenario = registry().get(spec.scenario)
-    return {"trial_id": spec.trial_id, "scenario": spec.scenario,
-            "family": scenario.family if scenario else spec.scenario, "params": spec.params,
-            "density": scenario.with_params(**spec.params).density if scenario else None, "alpha": spec.alpha, "seed": spec.seed,
-            "budget": spec.budget, "frames": spec.frames, "rules": spec.rules,
-            "rules_sha": spec.rules_sha, "spec": asdict(spec), "status": "failed",
-            "error": f"{type(err).__name__}: {err}{where}", "summary": None, "curves": None,
-            "version": __version__, "git_commit": None, "started": now, "finished": now,
-            "wall_s": None, "episodes": []}
+    return trial_row(spec, datetime.now(timezone.utc), status="failed",
+                     error=f"{type(err).__name__}: {err}{where}")
 
 
 def execute(spec: TrialSpec, report: Callable[[int], None] | None = None) -> dict[str, Any]:
@@ -80,6 +68,7 @@ class Sweep:
         self.specs = list(specs)
         done = store.done_ids()
         self.pending = [s for s in self.specs if s.trial_id not in done]
+        self._by_id = {s.trial_id: s for s in self.pending}
         self.skipped = len(self.specs) - len(self.pending)
         self.failed: list[dict[str, Any]] = []
         self.progress = progress
@@ -136,7 +125,6 @@ class Sweep:
                     self._finish(row)
 
     def _drain(self, progress_q, started: set[str]) -> None:
-        by_id = {s.trial_id: s for s in self.pending}
         while True:
             try:
                 trial_id, frames = progress_q.get_nowait()
@@ -145,7 +133,7 @@ class Sweep:
             if self.progress:
                 if trial_id not in started:
                     started.add(trial_id)
-                    self.progress.begin(by_id[trial_id])
+                    self.progress.begin(self._by_id[trial_id])
                 self.progress.update(trial_id, frames)
 
     def _run_ray(self, address: str | None, workers: int) -> None:
@@ -172,5 +160,3 @@ class Sweep:
                 except Exception as err:  # noqa: BLE001 - task failed after its retries
                     row = _failed_row(spec, err)
                 self._finish(row)
-            if not done:
-                time.sleep(0.05)

@@ -198,16 +198,24 @@ def run_trial(spec: TrialSpec, report: Callable[[int], None] | None = None) -> d
     for key in (*scenario.step_metrics, *scenario.final_metrics):
         values = [e["metrics"][key] for e in episodes if key in e["metrics"]]
         summary[f"deploy_{key}"] = float(np.mean(values)) if values else None
-    finished = datetime.now(timezone.utc)
+    return trial_row(spec, started, summary=summary, curves=curve, episodes=episodes,
+                     wall_s=time.perf_counter() - t0)
+
+
+def trial_row(spec: TrialSpec, started: datetime, *, status: str = "done", error: str | None = None,
+              summary: dict[str, Any] | None = None, curves: list | None = None,
+              episodes: list | None = None, wall_s: float | None = None) -> dict[str, Any]:
+    """The store row of a trial, finished or failed (``episodes`` go to their own table)."""
+    scenario = get(spec.scenario).with_params(**spec.params)
     return {
         "trial_id": spec.trial_id, "scenario": spec.scenario, "family": scenario.family,
         "params": dict(spec.params), "density": scenario.density, "alpha": spec.alpha,
         "seed": spec.seed, "budget": spec.budget, "frames": spec.frames, "rules": spec.rules,
-        "rules_sha": spec.rules_sha, "spec": asdict(spec), "status": "done", "error": None,
-        "summary": summary, "curves": curve, "version": __version__, "git_commit": None,
+        "rules_sha": spec.rules_sha, "spec": asdict(spec), "status": status, "error": error,
+        "summary": summary, "curves": curves, "version": __version__, "git_commit": None,
         "started": started.isoformat(timespec="seconds"),
-        "finished": finished.isoformat(timespec="seconds"),
-        "wall_s": time.perf_counter() - t0, "episodes": episodes,
+        "finished": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "wall_s": wall_s, "episodes": episodes or [],
     }
 
 

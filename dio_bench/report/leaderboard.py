@@ -18,9 +18,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from dio_bench import __version__
 from dio_bench.report.stats import Estimate, iqm, mean_std, probability_of_improvement
-from dio_bench.scenarios import FAILURE, SUCCESS, registry
+from dio_bench.scenarios import SUCCESS, registry
 
 #: (column title, summary key, lower is better) — aggregated over seeds as IQM [CI]
 SEED_METRICS = [
@@ -31,6 +30,9 @@ SEED_METRICS = [
     ("deploy crash", "deploy_failure_rate", True),
     ("deploy timeout", "deploy_timeout_rate", True),
 ]
+_LOWER_IS_BETTER = {k: lower for _, k, lower in SEED_METRICS}
+#: metrics whose probability of improvement over alpha = 0 is reported
+POI_METRICS = ("train_failure", "deploy_success_rate")
 _STANDARD = {k for _, k, _ in SEED_METRICS} | {
     "deploy_episodes", "deploy_frames_to_goal", "deploy_return"}
 
@@ -69,20 +71,22 @@ def table(trials: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
         return pd.DataFrame(rows)
     for key, group in df.groupby(GROUP_KEYS, sort=True, dropna=False):
         base = group[group["alpha"] == 0.0]
-        extra = sorted({k for s in group["summary"] for k in s if k.startswith("deploy_")} - _STANDARD)
+        # scenario-specific deployment metrics (e.g. speed, distance), by their info key
+        extra = sorted(k[len("deploy_"):] for k in {k for s in group["summary"] for k in s}
+                       if k.startswith("deploy_") and k not in _STANDARD)
         for alpha, g in group.groupby("alpha", sort=True):
             summaries = list(g["summary"])
             row: dict[str, Any] = dict(zip(GROUP_KEYS, key))
             row.update({"alpha": float(alpha), "seeds": len(g),
                         "converged": sum(bool(s["converged"]) for s in summaries)})
-            for title, k, lower in SEED_METRICS:
+            for _, k, _ in SEED_METRICS:
                 est = iqm([s.get(k) for s in summaries])
                 row.update({f"{k}": est.point, f"{k}_lo": est.low, f"{k}_hi": est.high,
                             f"{k}_n": est.n})
-            for k, lower in (("train_failure", True), ("deploy_success_rate", False)):
+            for k in POI_METRICS:
                 row[f"poi_{k}"] = (probability_of_improvement(
-                    [s.get(k) for s in summaries], [s.get(k) for s in base["summary"]], lower)
-                    if alpha != 0.0 and len(base) else None)
+                    [s.get(k) for s in summaries], [s.get(k) for s in base["summary"]],
+                    _LOWER_IS_BETTER[k]) if alpha != 0.0 and len(base) else None)
             eps = episodes[episodes["trial_id"].isin(g["trial_id"])]
             goal = eps.loc[eps["outcome"] == SUCCESS, "length"].to_numpy(dtype=float)
             rets = eps["ret"].to_numpy(dtype=float)
@@ -92,13 +96,12 @@ def table(trials: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
                         "return_mean": rets.mean() if rets.size else np.nan,
                         "return_std": rets.std(ddof=1) if rets.size > 1 else np.nan,
                         "return_n": rets.size, "deploy_episodes_total": len(eps)})
-            for k in extra:
-                vals = [m.get(k[len("deploy_"):]) for m in eps["metrics"]]
-                vals = [v for v in vals if v is not None]
-                row[f"{k[len('deploy_'):]}_mean"] = float(np.mean(vals)) if vals else np.nan
-                row[f"{k[len('deploy_'):]}_std"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else np.nan
-            row["_episode_lists"] = (goal, rets, {k: [m.get(k[len("deploy_"):]) for m in eps["metrics"]]
-                                                  for k in extra})
+            extra_lists = {k: [m[k] for m in eps["metrics"] if m.get(k) is not None]
+                           for k in extra}
+            for k, vals in extra_lists.items():
+                row[f"{k}_mean"] = float(np.mean(vals)) if vals else np.nan
+                row[f"{k}_std"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else np.nan
+            row["_episode_lists"] = (goal, rets, extra_lists)
             rows.append(row)
     return pd.DataFrame(rows)
 
@@ -123,7 +126,7 @@ def markdown(rows: pd.DataFrame) -> str:
                  _ci(r, "deploy_success_rate", "{:.2f}"), _ci(r, "deploy_failure_rate", "{:.2f}"),
                  _ci(r, "deploy_timeout_rate", "{:.2f}"), mean_std(goal, "{:.1f}"),
                  mean_std(rets, "{:.2f}")]
-        cells += [mean_std(extra_lists[f"deploy_{k}"], "{:.2f}") for k in extra]
+        cells += [mean_std(extra_lists[k], "{:.2f}") for k in extra]
         cells += ["–" if pd.isna(r[p]) else f"{r[p]:.2f}"
                   for p in ("poi_train_failure", "poi_deploy_success_rate")]
         cells.append(f"{r['converged']}/{r['seeds']}")
