@@ -82,28 +82,75 @@ def bench_engines(n_states: int = 4096) -> str:
     return _table(rows)
 
 
-def training_fps(scenario: Scenario, alpha: float, frames: int,
-                 seed: int = 0) -> tuple[float, dict[str, Any]]:
-    """Frames/s of SB3 PPO training (oracle loading and circuit compilation included)."""
+def _timed_learn(spec, scenario: Scenario) -> tuple[float, Any]:
+    """Frames/s of a trial's training as the harness runs it (method, monitor, budget stop)."""
+    from dio_bench.harness.monitor import TrainingMonitor
     from dio_bench.harness.trial import build_model
 
     t0 = time.perf_counter()
-    oracle = Oracle.from_file(scenario.rules)
-    model = build_model(scenario, oracle, alpha, seed, n_envs=8)
-    model.learn(total_timesteps=frames)
-    return model.num_timesteps / (time.perf_counter() - t0), oracle.stats()
+    model = build_model(spec, scenario)
+    model.learn(total_timesteps=spec.frames, callback=TrainingMonitor(spec.checkpoints()))
+    return model.num_timesteps / (time.perf_counter() - t0), model
+
+
+def layer_figures(name: str, frames: int = 32_768, seed: int = 0,
+                  hyperparams: dict[str, Any] | None = None) -> dict[str, float]:
+    """Frames/s of each layer of training, measured one after the other in this process:
+    the environment alone (random actions, the scenario's vectorisation), the rollout alone
+    (policy inference and the rollout buffer, no updates), and full training at alpha = 0 and
+    at the scenario's largest full-budget weight (oracle loading and compilation included)."""
+    from dio_bench.harness.plan import plan
+    from dio_bench.harness.trial import build_model, make_vec
+    from dio_bench.shaping import VecRealisedPenalty
+
+    scenario = get(name)
+    betas = scenario.budgets["full"].betas if "full" in scenario.budgets else (1.0,)
+    top = max(betas) * scenario.S
+    spec0, spec_top = plan(name, alphas=[0.0, top], seeds=1, budget="smoke", frames=frames,
+                           hyperparams=hyperparams or {})
+    n_envs = int(spec0.hyperparams.get("n_envs", 1))
+    steps = max(1, frames // n_envs)
+
+    venv = VecRealisedPenalty(make_vec(scenario, n_envs, seed), {}, {}, 0.0, scenario.S)
+    venv.seed(seed)
+    venv.reset()
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        venv.step(rng.integers(venv.action_space.n, size=venv.num_envs))
+    env_fps = steps * venv.num_envs / (time.perf_counter() - t0)
+    venv.close()
+
+    model = build_model(spec0, scenario)
+    rollout_fps = float("nan")
+    if hasattr(model, "collect_rollouts") and hasattr(model, "rollout_buffer"):
+        _, callback = model._setup_learn(frames, None)
+        t0 = time.perf_counter()
+        done = 0
+        while done < frames:
+            model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)
+            done += model.n_steps * model.env.num_envs
+        rollout_fps = done / (time.perf_counter() - t0)
+
+    fps0, _ = _timed_learn(spec0, scenario)
+    fps_top, model = _timed_learn(spec_top, scenario)
+    stats = model.get_env().oracle.stats() if hasattr(model.get_env(), "oracle") else {}
+    return {"env": env_fps, "rollout": rollout_fps, "train α=0": fps0,
+            f"train α={top:g}": fps_top, "oracle memo hit rate":
+            stats.get("memo_hits", 0) / max(stats.get("states", 0), 1)}
 
 
 def bench_training(name: str, frames: int = 32_768) -> str:
-    """PPO training frames/s at alpha = 0 and alpha = 1, measured in this one process."""
-    scenario = get(name)
-    fps0, _ = training_fps(scenario, 0.0, frames)
-    fps1, stats = training_fps(scenario, 1.0, frames)
-    return _table([{"scenario": name, "frames": frames, "α=0 frames/s": fps0,
-                    "α=1 frames/s": fps1, "ratio α=1/α=0": fps1 / fps0,
-                    "oracle memo hit rate": stats["memo_hits"] / max(stats["states"], 1),
-                    "circuits compiled": stats["compilations"],
-                    "circuits from disk": stats["disk_hits"]}])
+    """One line per layer (``env: N frames/s`` ...) and the ratios between them."""
+    f = layer_figures(name, frames)
+    names = [k for k in f if k != "oracle memo hit rate"]
+    lines = [f"{k}: {f[k]:,.0f} frames/s" for k in names]
+    env, roll, t0, top = (f[k] for k in names)
+    lines += [f"rollout / env: {roll / env:.2f}", f"train α=0 / rollout: {t0 / roll:.2f}",
+              f"{names[3]} / train α=0: {top / t0:.2f}",
+              f"oracle memo hit rate: {f['oracle memo hit rate']:.2f}",
+              f"({name}, {frames:,} frames per measurement, one process)"]
+    return "\n".join(lines)
 
 
 def _table(rows: list[dict[str, Any]]) -> str:

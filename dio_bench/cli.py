@@ -20,6 +20,20 @@ class _Parser(argparse.ArgumentParser):
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message} (see {self.prog} --help)\n")
 
 
+def _nonneg(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"invalid number: {text!r}") from None
+    if not value >= 0:  # also refuses nan
+        raise argparse.ArgumentTypeError(f"weights must be >= 0, got {text}")
+    return value
+
+
+def _alpha(text: str) -> float | str:
+    return "paper" if text == "paper" else _nonneg(text)
+
+
 def _parser() -> argparse.ArgumentParser:
     p = _Parser(prog="dio-bench", description="Benchmark Domain Informed Oracles (ProbLog reward "
                 "shaping) across scenarios, seeds and alphas.")
@@ -30,15 +44,26 @@ def _parser() -> argparse.ArgumentParser:
 
     r = sub.add_parser("run", help="train and deploy a scenario's trials, print its leaderboard")
     r.add_argument("scenario", help="a scenario name (dio-bench list) or a family name")
-    r.add_argument("--alphas", type=float, nargs="+", default=None, metavar="A",
-                   help="DIO weights (default: the paper's 0 0.5 1 3 9)")
-    r.add_argument("--seeds", type=int, default=None, help="seeds per setting (default: budget's)")
+    w = r.add_mutually_exclusive_group()
+    w.add_argument("--betas", type=_nonneg, nargs="+", default=None, metavar="B",
+                   help="weights as beta = alpha / S (default: the budget's betas)")
+    w.add_argument("--alphas", type=_alpha, nargs="+", default=None, metavar="A",
+                   help="weights as alpha, or 'paper' for the paper's 0 0.5 1 3 9")
+    r.add_argument("--methods", nargs="+", default=["dio"], metavar="M",
+                   help="dio | penalty | placebo | none (default dio; weight 0 is none)")
+    r.add_argument("--algo", nargs="+", default=["ppo"], metavar="ALGO",
+                   help="ppo | a2c | dqn (default ppo)")
+    r.add_argument("--hyperparams", nargs="+", default=[], metavar="KEY=VALUE",
+                   help="override algorithm settings for this run (part of each trial's id)")
+    r.add_argument("--seeds", type=int, default=None, help="seeds per arm (default: budget's)")
     r.add_argument("--budget", default="nightly", help="smoke | nightly | full (default nightly)")
     r.add_argument("--frames", type=int, default=None, help="override the budget's frames/trial")
     r.add_argument("--deploy-episodes", type=int, default=None, help="override deployment episodes")
     r.add_argument("--densities", type=float, nargs="+", default=None, metavar="D",
                    help="sweep the scenario's density parameter")
-    r.add_argument("--rules", default=None, help="use another rule pack (.pl)")
+    r.add_argument("--rules", default=None, help="use another rule pack (.pl) for dio")
+    r.add_argument("--trust-rules", action="store_true",
+                   help="allow rule packs to load code or files (recorded in the provenance)")
     r.add_argument("--engine", default="compiled", choices=["compiled", "reference"],
                    help="oracle engine (same answers; reference is slow)")
     r.add_argument("--workers", type=int, default=None, help="parallel trials (default: cores)")
@@ -46,11 +71,20 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
     r.add_argument("--results", default=None, help="SQLite store (default $DIO_BENCH_RESULTS "
                    "or ./dio-results.sqlite)")
+    r.add_argument("--export", default=None, metavar="CSV",
+                   help="grow this export as trials finish; trials already in it are skipped")
     r.add_argument("--leaderboards", default="leaderboards", help="where tables are written")
-    r.add_argument("--no-progress", action="store_true", help="no progress bars")
+    r.add_argument("--no-progress", action="store_true", help="no progress display")
 
-    lb = sub.add_parser("leaderboard", help="regenerate leaderboards (tables, figures) from a store")
-    lb.add_argument("--results", default=None)
+    e = sub.add_parser("export", help="write a store's finished trials as a compact CSV")
+    e.add_argument("--results", default=None)
+    e.add_argument("--out", required=True, metavar="FILE.csv")
+
+    lb = sub.add_parser("leaderboard", help="regenerate leaderboards (tables, figures)")
+    src = lb.add_mutually_exclusive_group()
+    src.add_argument("--results", default=None, help="from a store")
+    src.add_argument("--from", dest="source", default=None, metavar="CSV",
+                     help="from an export (e.g. leaderboards/trials.csv)")
     lb.add_argument("--out", default="leaderboards")
     lb.add_argument("--no-figures", action="store_true")
 
@@ -81,54 +115,79 @@ def cmd_list(args) -> int:
     return 0
 
 
-def _leaderboard_for(store, names: Sequence[str], budget: str, out_dir: Path) -> str:
-    """Write and return the leaderboard of each named scenario at this budget."""
-    from dio_bench.report.leaderboard import prepare, render, table, write_tables
+def _frame(store, export: str | None, ids: set[str] | None = None):
+    """Export rows of the finished trials (``ids``: only those), from a store and an export."""
+    from dio_bench import export as export_mod
 
-    trials = prepare(store.trials(budget=budget))
-    texts = []
-    for name in names:
-        sel = trials[trials["name"] == name] if not trials.empty else trials
-        if sel.empty:
-            continue
-        rows = table(sel, store.episodes(list(sel["trial_id"])))
-        title = f"{name} — {budget} budget"
-        write_tables(rows, sel, out_dir, f"{name}.{budget}", title)
-        texts.append(render(title, rows, sel))
-    return "\n".join(texts)
+    rows = {}
+    if export is not None and Path(export).exists():
+        df = export_mod.read(export)
+        rows.update({r["trial_id"]: r for r in df.to_dict("records")})
+    if store is not None:
+        trials = store.trials(status="done")
+        rows.update({r["trial_id"]: export_mod.export_row(r) for r in trials.to_dict("records")})
+    if ids is not None:
+        rows = {k: v for k, v in rows.items() if k in ids}
+    return export_mod.frame(rows.values())
 
 
 def cmd_run(args) -> int:
+    from dio_bench.algorithms import parse_overrides
     from dio_bench.harness.executors import Sweep
     from dio_bench.harness.plan import PAPER_ALPHAS, plan
     from dio_bench.harness.progress import Progress
+    from dio_bench.report.publish import page
     from dio_bench.store import Store
 
     if args.workers is not None and args.workers < 1:
         raise DioError(f"--workers must be >= 1, got {args.workers}")
-    specs = plan(args.scenario, alphas=args.alphas if args.alphas is not None else PAPER_ALPHAS,
-                 seeds=args.seeds, budget=args.budget, frames=args.frames,
+    alphas = args.alphas
+    if alphas is not None and "paper" in alphas:
+        if len(alphas) > 1:
+            raise DioError("--alphas paper is a preset: give it alone")
+        alphas = PAPER_ALPHAS
+    specs = plan(args.scenario, alphas=alphas, betas=args.betas, methods=args.methods,
+                 algos=args.algo, seeds=args.seeds, budget=args.budget, frames=args.frames,
                  deploy_episodes=args.deploy_episodes, densities=args.densities,
-                 rules=args.rules, engine=args.engine)
+                 rules=args.rules, engine=args.engine,
+                 hyperparams=parse_overrides(args.hyperparams), trusted_rules=args.trust_rules)
     store = Store(args.results)
     progress = Progress(enabled=not args.no_progress)
     try:
-        sweep = Sweep(store, specs, progress).run(args.executor, args.workers, args.address)
+        sweep = Sweep(store, specs, progress, export=args.export).run(
+            args.executor, args.workers, args.address)
     finally:
         progress.close()
     print(f"{len(specs)} trials: {len(specs) - sweep.skipped} run, {sweep.skipped} already in "
-          f"{store.path}", file=sys.stderr)
-    from dio_bench.report.leaderboard import display_name
+          f"{store.path}" + (f" or {args.export}" if args.export else ""), file=sys.stderr)
+    df = _frame(store, args.export, {s.trial_id for s in specs})
+    out = Path(args.leaderboards)
+    for (name, budget), g in df.groupby(["name", "budget"], sort=True):
+        from dio_bench.export import atomic_write
 
-    names = sorted({display_name(s.scenario, s.params) for s in specs})
-    print(_leaderboard_for(store, names, args.budget, Path(args.leaderboards)))
+        text, flat = page(f"{name} — {budget} budget", g)
+        atomic_write(out / f"{name}.{budget}.md", text)
+        print(text)
     if sweep.failed:
         for row in sweep.failed:
-            print(f"failed: {row['scenario']} α={row['alpha']:g} seed={row['seed']}: {row['error']}",
-                  file=sys.stderr)
+            print(f"failed: {row['scenario']} {row['method']} α={row['alpha']:g} "
+                  f"seed={row['seed']}: {row['error']}", file=sys.stderr)
         print(f"{len(sweep.failed)} trial(s) failed; run the same command again to retry them",
               file=sys.stderr)
         return 1
+    return 0
+
+
+def cmd_export(args) -> int:
+    from dio_bench import export as export_mod
+    from dio_bench.store import Store
+
+    df = _frame(Store(args.results, create=False), None)
+    try:
+        export_mod.atomic_write(Path(args.out), export_mod.to_text(df))
+    except OSError as err:
+        raise DioError(f"cannot write export {args.out}: {err.strerror}") from None
+    print(f"{len(df)} trials -> {args.out}")
     return 0
 
 
@@ -136,8 +195,15 @@ def cmd_leaderboard(args) -> int:
     from dio_bench.report.publish import publish
     from dio_bench.store import Store
 
-    store = Store(args.results, create=False)
-    for path in publish(store, Path(args.out), figures=not args.no_figures):
+    if args.source is not None:
+        df = _frame(None, args.source)
+    else:
+        df = _frame(Store(args.results, create=False), None)
+    try:
+        paths = publish(df, Path(args.out), figures=not args.no_figures)
+    except OSError as err:
+        raise DioError(f"cannot write leaderboards to {args.out}: {err.strerror}") from None
+    for path in paths:
         print(path)
     return 0
 
@@ -152,7 +218,8 @@ def cmd_bench(args) -> int:
     return 0
 
 
-COMMANDS = {"list": cmd_list, "run": cmd_run, "leaderboard": cmd_leaderboard, "bench": cmd_bench}
+COMMANDS = {"list": cmd_list, "run": cmd_run, "export": cmd_export,
+            "leaderboard": cmd_leaderboard, "bench": cmd_bench}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

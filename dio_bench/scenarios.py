@@ -14,7 +14,9 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import hashlib
 import importlib
+import inspect
 import pkgutil
 from dataclasses import dataclass, field
 from importlib import metadata, resources
@@ -31,20 +33,28 @@ OUTCOMES = (SUCCESS, FAILURE, TIMEOUT)
 
 #: (unwrapped environment, action) -> ground facts of (s_t, a_t), read *before* the env steps.
 Adapter = Callable[[gym.Env, Any], list[str]]
+#: a step's ``info`` -> 1.0 when a label happened on that step, else 0.0 (the ``penalty`` arm)
+Realised = Callable[[Mapping[str, Any]], float]
+
+
+def outcome_is(outcome: str) -> Realised:
+    """A label realised exactly when the step ends the episode with ``outcome``."""
+    return lambda info: float(info.get("outcome") == outcome)
 
 
 @dataclass(frozen=True)
 class Budget:
-    """How much work one trial of a scenario gets at a named budget level."""
+    """How much work one trial of a scenario gets at a named budget level.
+
+    Every trial of a budget trains for exactly ``frames`` frames (no early stopping: compared
+    trials get equal frames) and is then deployed for ``deploy_episodes`` episodes.
+    """
 
     frames: int
     seeds: int
     deploy_episodes: int
-    n_envs: int = 8
-    #: frames between two points of the training curves (cumulative failures, returns)
-    resolution: int = 1000
-    #: convergence: only after this many frames may a trial stop early (None: never stop early)
-    min_frames: int | None = None
+    #: the default weight axis of this budget, in beta = alpha / S (0 is the ``none`` arm)
+    betas: Sequence[float] = (0.0, 1.0, 10.0)
 
 
 @dataclass(frozen=True)
@@ -60,14 +70,31 @@ class Scenario:
     rules: Path
     scale: Callable[[Mapping[str, Any]], float]
     budgets: Mapping[str, Budget]
-    #: the parameter that ``--densities`` sweeps
+    #: the parameter that ``--densities`` sweeps, and the closed range it may take
     density_param: str = "density"
+    density_range: tuple[float, float] = (0.0, 1.0)
     #: info keys averaged over each deployment episode's steps (e.g. speed)
     step_metrics: Sequence[str] = ()
     #: info keys read from each deployment episode's last step (e.g. distance travelled)
     final_metrics: Sequence[str] = ()
-    #: SB3 PPO keyword arguments for this scenario (policy defaults otherwise)
-    ppo_kwargs: Mapping[str, Any] = field(default_factory=dict)
+    #: the deliberately wrong rule pack of the ``placebo`` arm (same labels, wrong world)
+    placebo_rules: Path | None = None
+    #: label -> how it is realised on a step, from ``info`` (the ``penalty`` arm)
+    realised: Mapping[str, Realised] = field(default_factory=dict)
+    #: the shortest possible episode to success (for SPL), from the parameters; None: no SPL
+    optimal_length: Callable[[Mapping[str, Any]], float] | None = None
+    #: per algorithm, hyperparameters for this scenario when the algorithm's table has no
+    #: entry for its family (a plugin's defaults); the table wins where it has one
+    hyperparams: Mapping[str, Mapping[str, Any]] = field(default_factory=dict)
+    #: distributions (besides the core learning stack) whose versions shape this scenario
+    libraries: Sequence[str] = ()
+    #: (scenario, n_envs, seed) -> an SB3 VecEnv, for scenarios that are not one gymnasium env
+    #: per slot (multi-agent). Its innermost VecEnv exposes ``dio_targets``: one object per
+    #: slot, what the adapter reads. None: ``n_envs`` copies of ``make_env`` in a DummyVecEnv.
+    make_vec: Callable[["Scenario", int, int], Any] | None = None
+    #: (model, scenario, n_episodes, seed) -> episode dicts, for scenarios whose deployment is
+    #: not one gymnasium env (multi-agent). None: the harness's own deployment.
+    deploy: Callable[..., list[dict[str, Any]]] | None = None
 
     @property
     def S(self) -> float:
@@ -77,6 +104,16 @@ class Scenario:
     @property
     def density(self) -> Any:
         return self.params.get(self.density_param)
+
+    @property
+    def source_sha(self) -> str:
+        """Content hash of the modules that define the environment and the adapter: part of a
+        trial's identity, so that editing the scenario's code retires its old trials."""
+        files = sorted({inspect.getsourcefile(f) or "" for f in (self.make_env, self.adapter)})
+        h = hashlib.sha256()
+        for f in files:
+            h.update(Path(f).read_bytes() if f else b"")
+        return h.hexdigest()
 
     def env(self, **overrides: Any) -> gym.Env:
         """A fresh environment with this scenario's parameters."""

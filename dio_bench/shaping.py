@@ -75,6 +75,56 @@ class DIOReward(gym.Wrapper):
         return obs, float(reward), terminated, truncated, info
 
 
+def adapter_targets(venv: VecEnv) -> list[Any]:
+    """What the adapter reads for each slot of a VecEnv: the unwrapped environments of a
+    ``DummyVecEnv``, or the ``dio_targets`` of a VecEnv that is not one env per slot (e.g. one
+    agent of a multi-agent env per slot). Wrappers in between are looked through."""
+    inner = venv
+    while True:
+        targets = getattr(inner, "dio_targets", None)
+        if targets is not None:
+            return list(targets)
+        if isinstance(inner, DummyVecEnv):
+            return [e.unwrapped for e in inner.envs]
+        if not isinstance(inner, VecEnvWrapper):
+            raise DioError("reward shaping needs a DummyVecEnv or a VecEnv with dio_targets "
+                           "(the adapter reads each slot's state in this process)")
+        inner = inner.venv
+
+
+class VecRealisedPenalty(VecEnvWrapper):
+    """The ``penalty`` control: each label's *realised* indicator replaces its probability.
+
+    r' = sum_L 1[L happened on this step] I(L), read from the step's ``info`` through the
+    scenario's ``realised`` functions, and R = r_rl + alpha * r' / S. Where the oracle is
+    calibrated this adds the same shaping in expectation as DIO, without the knowledge: it
+    only punishes what already happened.
+    """
+
+    def __init__(self, venv: VecEnv, labels: dict[str, float],
+                 realised: dict[str, Callable[[dict], float]], alpha: float, scale: float):
+        super().__init__(venv)
+        _check(alpha, scale)
+        missing = [label for label in labels if label not in realised]
+        if missing:
+            raise DioError(f"the penalty method needs to know how label {missing[0]!r} is "
+                           f"realised, and the scenario does not say")
+        self._terms = [(realised[label], float(ind)) for label, ind in labels.items()]
+        self.alpha, self.scale = alpha, scale
+
+    def step_wait(self):
+        obs, r_rl, dones, infos = self.venv.step_wait()
+        r_prime = np.array([sum(ind * f(info) for f, ind in self._terms) for info in infos])
+        for i, info in enumerate(infos):
+            info["r_rl"] = float(r_rl[i])
+            info["r_dio"] = float(r_prime[i] / self.scale)
+        shaped = translate(np.asarray(r_rl, dtype=np.float64), r_prime, self.alpha, self.scale)
+        return obs, shaped.astype(np.float32), dones, infos
+
+    def reset(self):
+        return self.venv.reset()
+
+
 class VecDIOReward(VecEnvWrapper):
     """Shape a vectorised environment's rewards with one batched oracle call per step.
 
@@ -85,13 +135,12 @@ class VecDIOReward(VecEnvWrapper):
     def __init__(self, venv: VecEnv, oracle: Oracle, adapter: Adapter, alpha: float, scale: float):
         super().__init__(venv)
         self._shaper = _Shaper(oracle, adapter, alpha, scale)
-        inner = venv
-        while not isinstance(inner, DummyVecEnv):
-            if not isinstance(inner, VecEnvWrapper):
-                raise DioError("VecDIOReward needs a DummyVecEnv (the adapter reads env state)")
-            inner = inner.venv
-        self._envs = [e.unwrapped for e in inner.envs]
+        self._envs = adapter_targets(venv)
         self._probs: np.ndarray | None = None
+
+    @property
+    def oracle(self) -> Oracle:
+        return self._shaper.oracle
 
     def step_async(self, actions: np.ndarray) -> None:
         self._probs = self._shaper.ask(self._envs, actions)

@@ -17,7 +17,7 @@ import pandas as pd
 
 from dio_bench.errors import StoreError
 
-SCHEMA_VERSION = 1
+SCHEMA_VERSION = 2
 DEFAULT_PATH = "dio-results.sqlite"
 ENV_VAR = "DIO_BENCH_RESULTS"
 
@@ -26,7 +26,8 @@ CREATE TABLE IF NOT EXISTS meta (key TEXT PRIMARY KEY, value TEXT NOT NULL);
 CREATE TABLE IF NOT EXISTS trials (
     trial_id TEXT PRIMARY KEY,
     scenario TEXT NOT NULL, family TEXT NOT NULL, params TEXT NOT NULL, density REAL,
-    alpha REAL NOT NULL, seed INTEGER NOT NULL, budget TEXT NOT NULL, frames INTEGER NOT NULL,
+    method TEXT NOT NULL, algo TEXT NOT NULL, alpha REAL NOT NULL, beta REAL NOT NULL,
+    seed INTEGER NOT NULL, budget TEXT NOT NULL, frames INTEGER NOT NULL,
     rules TEXT NOT NULL, rules_sha TEXT NOT NULL, spec TEXT NOT NULL,
     status TEXT NOT NULL CHECK (status IN ('done', 'failed')), error TEXT,
     summary TEXT, curves TEXT, version TEXT, git_commit TEXT,
@@ -98,8 +99,8 @@ class Store:
 
     def write(self, row: dict[str, Any], episodes: list[dict[str, Any]] = ()) -> None:
         """Write (or replace) one trial and its deployment episodes in a single transaction."""
-        cols = ["trial_id", "scenario", "family", "params", "density", "alpha", "seed", "budget",
-                "frames", "rules", "rules_sha", "spec", "status", "error", "summary", "curves",
+        cols = ["trial_id", "scenario", "family", "params", "density", "method", "algo", "alpha",
+                "beta", "seed", "budget", "frames", "rules", "rules_sha", "spec", "status", "error", "summary", "curves",
                 "version", "git_commit", "started", "finished", "wall_s"]
         values = [json.dumps(row[c]) if isinstance(row.get(c), (dict, list)) else row.get(c)
                   for c in cols]
@@ -120,7 +121,8 @@ class Store:
         sql = "SELECT * FROM trials"
         if where:
             sql += " WHERE " + " AND ".join(f"{k}=?" for k in where)
-        sql += " ORDER BY scenario, density, alpha, seed, trial_id"  # stable, whatever ran first
+        # a stable order, whatever ran first
+        sql += " ORDER BY scenario, density, algo, method, alpha, seed, trial_id"
         try:
             df = pd.read_sql_query(sql, self._db, params=list(where.values()))
         except (sqlite3.DatabaseError, pd.errors.DatabaseError) as err:

@@ -33,7 +33,8 @@ from minigrid.core.mission import MissionSpace
 from minigrid.core.world_object import Ball, Goal
 from minigrid.minigrid_env import MiniGridEnv
 
-from dio_bench.scenarios import FAILURE, SUCCESS, TIMEOUT, Budget, Scenario, register, rule_pack
+from dio_bench.scenarios import (FAILURE, SUCCESS, TIMEOUT, Budget, Scenario, outcome_is, register,
+                                 rule_pack)
 
 __all__ = ["GridworldEnv", "gridworld_facts", "ACTION_DELTAS", "OBSTACLE_DELTAS", "VIEW"]
 
@@ -265,21 +266,23 @@ def gridworld_facts(env: gym.Env, action: Any) -> list[str]:
 if "dio_bench/Gridworld-v0" not in gym.registry:
     gym.register("dio_bench/Gridworld-v0", entry_point="dio_bench.envs.gridworld:GridworldEnv")
 
-# full: the paper's 250k frames per run (its Sec. 7), 5 seeds, stopped early at convergence
+# No budget stops early: compared trials train for the same frames (the protocol). The full
+# budget is the paper's 250k frames per run (its Sec. 7) over 20 paired seeds; the weight axis is
+# given in beta = alpha / S and reaches beta = 10 (alpha = 640 on 8x8).
 _SMALL = {
-    "smoke": Budget(frames=32_768, seeds=1, deploy_episodes=20, resolution=1024),
-    "nightly": Budget(frames=100_000, seeds=2, deploy_episodes=50, resolution=2048, min_frames=50_000),
-    "full": Budget(frames=250_000, seeds=5, deploy_episodes=100, resolution=4096, min_frames=100_000),
+    "smoke": Budget(frames=16_384, seeds=1, deploy_episodes=100, betas=(0.0, 1.0)),
+    "nightly": Budget(frames=100_000, seeds=2, deploy_episodes=200, betas=(0.0, 1.0, 10.0)),
+    "full": Budget(frames=250_000, seeds=20, deploy_episodes=1000, betas=(0.0, 0.1, 1.0, 10.0)),
 }
 _LARGE = {
-    "smoke": Budget(frames=16_384, seeds=1, deploy_episodes=10, resolution=1024),
-    "nightly": Budget(frames=250_000, seeds=2, deploy_episodes=30, resolution=4096, min_frames=100_000),
-    "full": Budget(frames=1_000_000, seeds=5, deploy_episodes=100, resolution=8192, min_frames=300_000),
+    "smoke": Budget(frames=16_384, seeds=1, deploy_episodes=20, betas=(0.0, 1.0)),
+    "nightly": Budget(frames=250_000, seeds=2, deploy_episodes=200, betas=(0.0, 1.0)),
+    "full": Budget(frames=1_000_000, seeds=5, deploy_episodes=1000, betas=(0.0, 0.1, 1.0, 10.0)),
 }
 _PAPER = {
-    "smoke": Budget(frames=16_384, seeds=1, deploy_episodes=5, resolution=1024),
-    "nightly": Budget(frames=500_000, seeds=2, deploy_episodes=20, resolution=8192, min_frames=200_000),
-    "full": Budget(frames=2_000_000, seeds=5, deploy_episodes=50, resolution=16_384, min_frames=500_000),
+    "smoke": Budget(frames=16_384, seeds=1, deploy_episodes=5, betas=(0.0, 1.0)),
+    "nightly": Budget(frames=500_000, seeds=2, deploy_episodes=20, betas=(0.0, 1.0)),
+    "full": Budget(frames=2_000_000, seeds=5, deploy_episodes=100, betas=(0.0, 1.0)),
 }
 
 _SCENARIOS = [
@@ -308,9 +311,12 @@ for _name, _size, _density, _budgets, _desc in _SCENARIOS:
             scale=lambda p: p["size"] ** 2,
             budgets=_budgets,
             density_param="density",
-            # 2,048 frames per PPO update (8 envs x 256) instead of SB3's 16,384, so that short
-            # budgets still get several updates; measured on 8x8 at 10%, 150k frames, seed 0:
-            # deterministic deployment success 82% (SB3 defaults: 80%).
-            ppo_kwargs={"n_steps": 256},
+            # obstacles may share cells, but a room that is all obstacles teaches nothing
+            density_range=(0.0, 0.9),
+            placebo_rules=rule_pack("dynamic_obstacles_static.pl"),
+            realised={"crash": outcome_is(FAILURE)},
+            # from the top-left to the bottom-right interior cell
+            optimal_length=lambda p: 2 * (p["size"] - 3),
+            libraries=("minigrid",),
         )
     )

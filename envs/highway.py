@@ -36,7 +36,8 @@ import highway_env  # noqa: F401 - registers highway-fast-v0
 import numpy as np
 from gymnasium import spaces
 
-from dio_bench.scenarios import FAILURE, SUCCESS, Budget, Scenario, register, rule_pack
+from dio_bench.scenarios import (FAILURE, SUCCESS, Budget, Scenario, outcome_is, register,
+                                 rule_pack)
 
 __all__ = ["HighwayWrapper", "make_highway", "highway_facts", "ACTIONS", "vehicles_for",
            "GAP_BINS", "CLOSING_BINS", "SPEED_BINS", "BESIDE_GAP", "BEHIND_GAP"]
@@ -220,15 +221,10 @@ def _scale(params) -> float:
 
 
 _BUDGETS = {
-    "smoke": Budget(frames=1_024, seeds=1, deploy_episodes=3, n_envs=4, resolution=256),
-    "nightly": Budget(frames=20_000, seeds=2, deploy_episodes=20, n_envs=4, resolution=1_000,
-                      min_frames=10_000),
-    "full": Budget(frames=60_000, seeds=5, deploy_episodes=50, n_envs=4, resolution=2_000,
-                   min_frames=30_000),
+    "smoke": Budget(frames=1_024, seeds=1, deploy_episodes=3),
+    "nightly": Budget(frames=20_000, seeds=2, deploy_episodes=50),
+    "full": Budget(frames=60_000, seeds=5, deploy_episodes=200),
 }
-
-_PPO = {"n_steps": 128, "batch_size": 64, "n_epochs": 10, "learning_rate": 5e-4,
-        "gamma": 0.8}
 
 _SCENARIOS = [
     ("highway-sparse", 0.5,
@@ -252,8 +248,10 @@ for _name, _density, _desc in _SCENARIOS:
             scale=_scale,
             budgets=_BUDGETS,
             density_param="density",
+            density_range=(0.1, 3.0),
             step_metrics=("speed",),
             final_metrics=("distance",),
-            ppo_kwargs=_PPO,
+            realised={"crash": outcome_is(FAILURE)},
+            libraries=("highway-env",),
         )
     )

@@ -38,14 +38,20 @@ def test_unknown_scenario_suggests_the_nearest(tmp_path):
 
 
 @pytest.mark.parametrize("args, expect", [
-    (["--alphas", "0", "-1"], "alpha must be >= 0"),
+    (["--alphas", "0", "-1"], "weights must be >= 0"),
+    (["--betas", "nan"], "weights must be >= 0"),
+    (["--alphas", "1", "--betas", "1"], "not allowed with argument"),
+    (["--methods", "magic"], "unknown method 'magic'"),
+    (["--algo", "sac"], "unknown algorithm 'sac'"),
+    (["--hyperparams", "learning_rate"], "KEY=VALUE"),
+    (["--hyperparams", "nonsense=1"], "no hyperparameter 'nonsense'"),
     (["--budget", "huge"], "unknown budget 'huge'"),
     (["--seeds", "0"], "--seeds must be >= 1"),
     (["--frames", "-5"], "--frames must be >= 1"),
-    (["--densities", "1.5"], "densities"),
+    (["--densities", "1.5"], "outside gridworld's range"),
     (["--workers", "0"], "--workers must be >= 1"),
     (["--bogus"], "unrecognized arguments: --bogus"),
-    (["--alphas", "x"], "invalid float value"),
+    (["--alphas", "x"], "invalid number"),
 ])
 def test_bad_run_arguments(tmp_path, args, expect):
     line = one_line_error(run_cli("run", "gridworld-intermediate", "--results",

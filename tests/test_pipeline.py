@@ -53,19 +53,57 @@ def test_run_twice_trains_nothing_and_prints_the_same_table(tmp_path, capsys):
     first = capsys.readouterr()
     assert "2 run, 0 already" in first.err
     lines = table_lines(first.out)
-    assert lines[0].startswith("| α | seeds | train failures")
-    assert [l.split("|")[1].strip() for l in lines[2:]] == ["0", "1"]
+    assert lines[0].startswith("| method | rules | α | β | train failures @25%")
+    arms = [[c.strip() for c in l.split("|")[1:4]] for l in lines[2:4]]
+    assert arms == [["none", "–", "0"], ["dio", "dynamic_obstacles.pl", "1"]]
     assert run(tmp_path, "gridworld-intermediate", "--alphas", "0", "1") == 0
     second = capsys.readouterr()
     assert "0 run, 2 already" in second.err
     assert table_lines(second.out) == lines
     md = tmp_path / "lb" / "gridworld-intermediate.nightly.md"
-    csv = tmp_path / "lb" / "gridworld-intermediate.nightly.csv"
-    assert md.exists() and csv.exists()
     text = md.read_text()
-    for field in ("budget", "seeds", "rule pack", "dio-bench version", "commit", "trials run"):
+    for field in ("budget", "seeds", "rule packs", "algorithm (resolved hyperparameters)",
+                  "library versions", "scenario source", "dio-bench version", "commit",
+                  "trials run"):
         assert f"**{field}**" in text
-    assert "dynamic_obstacles.pl (sha256" in text
+    assert "dynamic_obstacles.pl (" in text
+
+
+def test_the_protocol_acceptance_run(tmp_path, capsys):
+    """Methods with control arms at equal frames, every cell with its n, and the export."""
+    assert main(["run", "gridworld-intermediate", "--budget", "smoke", "--methods", "dio",
+                 "penalty", "placebo", "--alphas", "0", "64", "--seeds", "2", "--frames", "2048",
+                 "--deploy-episodes", "20", "--no-progress", "--workers", "2",
+                 "--results", str(tmp_path / "r.sqlite"), "--export", str(tmp_path / "t.csv"),
+                 "--leaderboards", str(tmp_path / "lb")]) == 0
+    out = capsys.readouterr().out
+    rows = table_lines(out.split("### Against")[0])[2:]
+    assert [r.split("|")[1].strip() for r in rows] == ["none", "dio", "penalty", "placebo"]
+    for r in rows:  # every cell over seeds shows its n
+        cells = [c.strip() for c in r.split("|")[5:14]]
+        assert all(c.endswith("n=2") or c == "–" for c in cells), r
+    from dio_bench.export import read
+
+    df = read(tmp_path / "t.csv")
+    assert len(df) == 8 and set(df["frames_trained"]) == {2048}
+    assert sorted(set(df["method"])) == ["dio", "none", "penalty", "placebo"]
+    # the same table regenerates from the export alone
+    assert main(["leaderboard", "--from", str(tmp_path / "t.csv"), "--out",
+                 str(tmp_path / "site"), "--no-figures"]) == 0
+    capsys.readouterr()
+    assert ((tmp_path / "site" / "gridworld-intermediate.smoke.md").read_text()
+            == (tmp_path / "lb" / "gridworld-intermediate.smoke.md").read_text())
+
+
+def test_hyperparameter_override_trains_anew(tmp_path, capsys):
+    assert run(tmp_path, "gridworld-intermediate", "--alphas", "0") == 0
+    assert run(tmp_path, "gridworld-intermediate", "--alphas", "0", "--hyperparams",
+               "learning_rate=0.001") == 0
+    assert "1 run, 0 already" in capsys.readouterr().err
+    assert run(tmp_path, "gridworld-intermediate", "--alphas", "0") == 0
+    assert "0 run, 1 already" in capsys.readouterr().err
+    hp = [r["hyperparams"] for r in Store(tmp_path / "r.sqlite").trials()["spec"]]
+    assert sorted(h.get("learning_rate", 0.0003) for h in hp) == [0.0003, 0.001]
 
 
 def test_a_seed_fixes_a_trial(tmp_path, capsys):
@@ -90,21 +128,21 @@ def test_other_rule_pack_is_part_of_the_trial_identity(tmp_path, capsys):
     assert run(tmp_path, "gridworld-intermediate", "--alphas", "1", "--rules",
                str(rule_pack("dynamic_obstacles_progress.pl"))) == 0
     out = capsys.readouterr().out
-    assert "rules `dynamic_obstacles_progress.pl`" in out
+    assert "| dio | dynamic_obstacles_progress.pl |" in out
     df = Store(tmp_path / "r.sqlite").trials()
     assert len(df) == 2 and df["rules_sha"].nunique() == 2
 
 
-def test_training_counts_every_outcome_and_deploys(tmp_path, capsys):
+def test_training_counts_every_outcome_stops_at_the_budget_and_deploys(tmp_path, capsys):
     assert run(tmp_path, "gridworld-dense", "--alphas", "0") == 0
     capsys.readouterr()
     store = Store(tmp_path / "r.sqlite")
     s = store.trials()["summary"][0]
-    assert s["frames_trained"] >= 2048
+    assert s["frames_trained"] == 2048  # exactly the budget: no early stop, no overshoot
     assert s["train_episodes"] == s["train_success"] + s["train_failure"] + s["train_timeout"] > 0
     curve = store.trials()["curves"][0]
-    assert [p["frames"] for p in curve] == sorted(p["frames"] for p in curve)
-    assert curve[-1]["failure"] == s["train_failure"]
+    assert [p["frames"] for p in curve] == [round(k * 2048 / 20) for k in range(1, 21)]
+    assert curve[-1]["failure"] == s["train_failure"] == s["train_failures_p100"]
     eps = store.episodes()
     assert len(eps) == 3 and set(eps["outcome"]) <= {"success", "failure", "timeout"}
 
@@ -115,11 +153,20 @@ def test_leaderboard_command_regenerates_tables_and_figures(tmp_path, capsys):
     assert main(["leaderboard", "--results", str(tmp_path / "r.sqlite"), "--out", str(out)]) == 0
     capsys.readouterr()
     assert (out / "README.md").exists()
-    family = (out / "gridworld.nightly.md").read_text()
-    assert "gridworld-minimal" in family and "gridworld-density0.15" in family
-    for fig in ("failures", "return", "sample-efficiency", "overall-failures"):
-        png = out / f"gridworld.nightly.{fig}.png"
-        assert png.exists() and png.read_bytes()[:4] == b"\x89PNG"
+    assert "gridworld-density0.15" in (out / "README.md").read_text()
+    for name in ("gridworld-minimal", "gridworld-density0.15"):
+        assert (out / f"{name}.nightly.md").exists() and (out / f"{name}.nightly.csv").exists()
+        for fig in ("failures", "learning", "deployment"):
+            png = out / f"{name}.nightly.{fig}.png"
+            assert png.exists() and png.read_bytes()[:4] == b"\x89PNG"
+    export = tmp_path / "t.csv"
+    assert main(["export", "--results", str(tmp_path / "r.sqlite"), "--out", str(export)]) == 0
+    assert main(["leaderboard", "--from", str(export), "--out", str(tmp_path / "again"),
+                 "--no-figures"]) == 0
+    capsys.readouterr()
+    for name in ("gridworld-minimal", "gridworld-density0.15"):
+        assert ((tmp_path / "again" / f"{name}.nightly.md").read_bytes()
+                == (out / f"{name}.nightly.md").read_bytes())
 
 
 def test_a_failing_trial_is_recorded_and_retried(tmp_path, capsys, monkeypatch):

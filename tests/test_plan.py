@@ -1,4 +1,4 @@
-"""Planning a sweep and the convergence criterion."""
+"""Planning a sweep: weights (alpha and beta), methods, algorithms, paired seeds, identity."""
 
 from __future__ import annotations
 
@@ -6,22 +6,73 @@ import pytest
 
 from dio_bench import DioError, ScenarioError
 from dio_bench.harness.plan import PAPER_ALPHAS, plan
-from dio_bench.harness.trial import Convergence
+from dio_bench.scenarios import get
 
 
-def test_a_scenario_expands_to_alphas_times_seeds():
-    specs = plan("gridworld-intermediate", budget="nightly")
-    assert len(specs) == len(PAPER_ALPHAS) * 2
-    assert {s.alpha for s in specs} == set(PAPER_ALPHAS) and {s.seed for s in specs} == {0, 1}
+def test_the_budget_weight_axis_is_in_beta():
+    specs = plan("gridworld-intermediate", budget="full")
+    betas = get("gridworld-intermediate").budgets["full"].betas
+    assert max(betas) >= 10
+    assert sorted({s.beta for s in specs}) == sorted(betas)
+    assert {s.alpha for s in specs if s.beta == 10} == {640.0}  # S = 64 on 8x8
+    assert {s.seed for s in specs} == set(range(20))
     assert len({s.trial_id for s in specs}) == len(specs)
-    assert [s.trial_id for s in specs] == [s.trial_id for s in plan("gridworld-intermediate")]
+    assert [s.trial_id for s in specs] == [s.trial_id for s in plan("gridworld-intermediate",
+                                                                    budget="full")]
 
 
-def test_overrides():
-    specs = plan("gridworld-dense", alphas=[0, 1], seeds=3, budget="smoke", frames=4096,
-                 deploy_episodes=7)
-    assert len(specs) == 6 and {s.frames for s in specs} == {4096}
-    assert {s.deploy_episodes for s in specs} == {7} and {s.budget for s in specs} == {"smoke"}
+def test_weight_zero_is_the_none_arm_planned_once():
+    specs = plan("gridworld-intermediate", alphas=[0, 64], methods=["dio", "penalty", "placebo"],
+                 seeds=2, budget="smoke")
+    arms = sorted({(s.method, s.alpha) for s in specs})
+    assert arms == [("dio", 64.0), ("none", 0.0), ("penalty", 64.0), ("placebo", 64.0)]
+    assert len(specs) == 8
+    none = [s for s in specs if s.method == "none"]
+    assert all(s.rules is None and s.rules_sha == "" for s in none)
+    placebo = {s.rules_sha for s in specs if s.method == "placebo"}
+    assert placebo and placebo != {s.rules_sha for s in specs if s.method == "dio"}
+
+
+def test_paper_alphas_and_explicit_alphas():
+    specs = plan("gridworld-minimal", alphas=PAPER_ALPHAS, seeds=1)
+    assert sorted(s.alpha for s in specs) == list(PAPER_ALPHAS)
+
+
+def test_algorithms_are_an_axis_with_their_own_settings():
+    specs = plan("gridworld-intermediate", alphas=[0], algos=["ppo", "a2c", "dqn"], seeds=1)
+    assert [s.algo for s in specs] == ["ppo", "a2c", "dqn"]
+    assert len({s.trial_id for s in specs}) == 3
+    assert specs[0].hyperparams["n_steps"] != specs[1].hyperparams["n_steps"]
+
+
+def test_hyperparameter_overrides_change_the_identity():
+    base = plan("gridworld-intermediate", alphas=[0], seeds=1)[0]
+    lr = plan("gridworld-intermediate", alphas=[0], seeds=1,
+              hyperparams={"learning_rate": 0.001})[0]
+    assert lr.hyperparams["learning_rate"] == 0.001 and lr.trial_id != base.trial_id
+    with pytest.raises(DioError, match="no hyperparameter 'learning_rat'"):
+        plan("gridworld-intermediate", alphas=[0], seeds=1, hyperparams={"learning_rat": 1})
+
+
+def test_identity_covers_code_versions_and_protocol(monkeypatch):
+    from dataclasses import replace
+
+    import dio_bench.harness.spec as spec
+
+    base = plan("gridworld-intermediate", alphas=[1], seeds=1)[0]
+    before = base.trial_id
+    assert replace(base, source_sha="x").trial_id != before
+    assert replace(base, versions={**base.versions, "torch": "0"}).trial_id != before
+    assert replace(base, engine="reference").trial_id == before  # same answers, same trial
+    monkeypatch.setattr(spec, "PROTOCOL", spec.PROTOCOL + 1)
+    assert base.trial_id != before
+
+
+def test_the_scenario_code_is_hashed():
+    s = get("gridworld-intermediate")
+    assert len(s.source_sha) == 64 and s.source_sha != get("highway-intermediate").source_sha
+    assert {"minigrid", "stable-baselines3", "torch", "gymnasium"} <= set(
+        plan("gridworld-intermediate", alphas=[0], seeds=1)[0].versions)
 
 
 def test_family_with_densities_reuses_registered_scenarios():
@@ -29,13 +80,13 @@ def test_family_with_densities_reuses_registered_scenarios():
     assert [s.scenario for s in specs] == ["gridworld-minimal", "gridworld-intermediate",
                                            "gridworld-minimal"]
     assert [s.params["density"] for s in specs] == [0.05, 0.1, 0.15]
-    # the same setting reached two ways is one trial
     assert specs[1].trial_id == plan("gridworld-intermediate", alphas=[0], seeds=1)[0].trial_id
 
 
-def test_family_without_densities_is_every_registered_scenario():
-    names = {s.scenario for s in plan("gridworld", alphas=[0], seeds=1, budget="smoke")}
-    assert {"gridworld-minimal", "gridworld-large", "gridworld-paper"} <= names
+def test_densities_are_checked_by_the_scenarios_own_range():
+    assert plan("highway", alphas=[0], seeds=1, densities=[1.5])[0].params["density"] == 1.5
+    with pytest.raises(DioError, match=r"outside gridworld's range \[0, 0.9\]"):
+        plan("gridworld", alphas=[0], densities=[1.5])
 
 
 def test_the_rule_pack_hash_is_part_of_the_identity(tmp_path):
@@ -50,26 +101,17 @@ def test_the_rule_pack_hash_is_part_of_the_identity(tmp_path):
     assert plan("gridworld-intermediate", alphas=[1], seeds=1, rules=edited)[0].trial_id != base
 
 
-@pytest.mark.parametrize("kwargs, error", [
-    ({"alphas": [-0.5]}, DioError), ({"budget": "huge"}, DioError), ({"seeds": 0}, DioError),
-    ({"densities": [1.2]}, DioError),
+@pytest.mark.parametrize("kwargs, match", [
+    ({"alphas": [-0.5]}, "weights must be >= 0"), ({"budget": "huge"}, "unknown budget"),
+    ({"seeds": 0}, "--seeds"), ({"methods": ["magic"]}, "unknown method 'magic'"),
+    ({"algos": ["sac"]}, "unknown algorithm 'sac'"),
+    ({"alphas": [1], "betas": [1]}, "not both"),
 ])
-def test_bad_plans(kwargs, error):
-    with pytest.raises(error):
+def test_bad_plans(kwargs, match):
+    with pytest.raises(DioError, match=match):
         plan("gridworld-intermediate", **kwargs)
 
 
 def test_unknown_name_suggests():
     with pytest.raises(ScenarioError, match="did you mean gridworld-dense"):
         plan("gridworld-dens")
-
-
-def test_convergence_criterion():
-    c = Convergence(min_frames=1000, window=10, epsilon=0.05, patience=3)
-    assert not c.reached(500, 50, [0.5, 0.5, 0.5])          # too early
-    assert not c.reached(2000, 5, [0.5, 0.5, 0.5])          # too few episodes
-    assert not c.reached(2000, 50, [0.5, 0.5])              # not enough checkpoints
-    assert not c.reached(2000, 50, [0.2, 0.5, 0.6, 0.7])    # still improving
-    assert c.reached(2000, 50, [0.2, 0.70, 0.72, 0.74])     # stable within epsilon
-    assert not c.reached(2000, 50, [0.0, 0.0, 0.0])         # never succeeded: not converged
-    assert not Convergence().reached(10**9, 10**6, [0.9] * 10)  # min_frames None: never stop

@@ -1,11 +1,12 @@
-"""Statistics over seeds: IQM, bootstrap CIs, probability of improvement."""
+"""Statistics: interval coverage on synthetic data, paired comparisons, Holm, P(improvement)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from dio_bench.report.stats import iqm, mean_std, probability_of_improvement
+from dio_bench.report.stats import (holm, iqm, paired_difference, pairs,
+                                    probability_of_improvement, signed_rank_p)
 
 
 def test_iqm_is_the_mean_of_the_middle_half():
@@ -20,19 +21,56 @@ def test_interval_is_reproducible_and_independent_of_seed_order():
     assert (a.low, a.high) == (b.low, b.high) and a.low < a.high
 
 
-def test_degenerate_cases_keep_their_n():
+def test_every_cell_shows_its_n():
     assert iqm([]).n == 0 and iqm([]).cell() == "–"
     assert iqm([0.5]).cell() == "0.50 (n=1)"
-    assert iqm([None, 2.0, 2.0]).cell("{:.0f}") == "2 [2, 2]"
+    assert iqm([None, 2.0, 2.0]).cell("{:.0f}") == "2 [2, 2] n=2"
+
+
+@pytest.mark.parametrize("estimator, truth", [
+    (lambda x, y: iqm(x), 10.0),                    # IQM of a symmetric law is its centre
+    (lambda x, y: paired_difference(x, y), 1.5),    # mean paired difference
+])
+def test_intervals_cover_the_true_value_about_95_percent(estimator, truth):
+    rng = np.random.default_rng(7)
+    hits, reps = 0, 300
+    for _ in range(reps):
+        y = rng.normal(10.0, 2.0, size=20)
+        x = y + rng.normal(1.5, 1.0, size=20) if truth == 1.5 else rng.normal(10.0, 2.0, size=20)
+        e = estimator(x, y)
+        hits += e.low <= truth <= e.high
+    assert 0.90 <= hits / reps <= 0.99, hits / reps
 
 
 def test_probability_of_improvement():
-    assert probability_of_improvement([3, 4], [1, 2]) == 1.0
-    assert probability_of_improvement([1, 2], [1, 2]) == 0.5
-    assert probability_of_improvement([10], [20], lower_is_better=True) == 1.0
-    assert probability_of_improvement([], [1]) is None
+    assert probability_of_improvement([1, 2, 3], [1, 2, 3]).point == 0.5
+    assert probability_of_improvement([3, 4], [1, 2]).point == 1.0
+    assert probability_of_improvement([10, 11], [20, 21], lower_is_better=True).point == 1.0
+    e = probability_of_improvement([0.1, 0.5, 0.9, 0.3], [0.2, 0.4, 0.8, 0.6])
+    assert e.low <= e.point <= e.high and e.n == 4
+    # one seed is no evidence: not shown
+    assert probability_of_improvement([1.0], [2.0]).n == 0
 
 
-def test_mean_std_always_shows_spread_and_n():
-    assert mean_std([1.0, 3.0]) == "2.00 ± 1.41 (n=2)"
-    assert mean_std([]) == "–"
+def test_holm_matches_a_hand_computed_case():
+    # sorted p: 0.01 (x4 = 0.04), 0.02 (x3 = 0.06), 0.03 (x2 = 0.06), 0.04 (x1 = 0.04 -> 0.06)
+    assert holm([0.04, 0.01, 0.03, 0.02]) == pytest.approx([0.06, 0.04, 0.06, 0.06])
+    out = holm([0.5, float("nan"), 0.01])
+    assert out[0] == pytest.approx(0.5) and np.isnan(out[1]) and out[2] == pytest.approx(0.02)
+    assert holm([0.9, 0.8]) == pytest.approx([1.0, 1.0])  # capped at 1
+    assert holm([0.01, 0.04]) == pytest.approx([0.02, 0.04])  # never below an earlier step
+
+
+def test_pairs_use_the_seeds_both_arms_have():
+    a, b = pairs({0: 1.0, 1: 2.0, 2: 3.0}, {1: 5.0, 2: 7.0, 3: 0.0})
+    assert a.tolist() == [2.0, 3.0] and b.tolist() == [5.0, 7.0]
+    d = paired_difference(a, b)
+    assert d.point == pytest.approx(-3.5) and d.n == 2
+
+
+def test_signed_rank_test():
+    rng = np.random.default_rng(0)
+    y = rng.normal(size=20)
+    assert signed_rank_p(y + 2.0, y) < 0.001
+    assert signed_rank_p(y, y) == 1.0
+    assert np.isnan(signed_rank_p([1.0], [2.0]))

@@ -14,8 +14,8 @@ from dio_bench.store import Store
 
 def row(trial_id: str, status: str = "done", **kw) -> dict:
     base = {"trial_id": trial_id, "scenario": "s", "family": "f", "params": {"density": 0.1},
-            "density": 0.1, "alpha": 0.0, "seed": 0, "budget": "smoke", "frames": 10,
-            "rules": "r.pl", "rules_sha": "abc", "spec": {"x": 1}, "status": status,
+            "density": 0.1, "method": "none", "algo": "ppo", "alpha": 0.0, "beta": 0.0,
+            "seed": 0, "budget": "smoke", "frames": 10, "rules": "r.pl", "rules_sha": "abc", "spec": {"x": 1}, "status": status,
             "error": None, "summary": {"train_failure": 3}, "curves": [{"frames": 5}],
             "version": "0", "git_commit": None, "started": "t0", "finished": "t1", "wall_s": 1.0}
     return {**base, **kw}
@@ -98,7 +98,8 @@ import sys
 from dio_bench.store import Store
 path, prefix, n = sys.argv[1], sys.argv[2], int(sys.argv[3])
 store = Store(path)
-base = {"scenario": "s", "family": "f", "params": {}, "density": 0.1, "alpha": 0.0, "seed": 0,
+base = {"scenario": "s", "family": "f", "params": {}, "density": 0.1, "method": "none",
+        "algo": "ppo", "alpha": 0.0, "beta": 0.0, "seed": 0,
         "budget": "smoke", "frames": 10, "rules": "r.pl", "rules_sha": "abc", "spec": {},
         "status": "done", "summary": {}, "curves": []}
 eps = [{"outcome": "success", "length": 5, "return": 1.0}, {"outcome": "failure", "length": 2,

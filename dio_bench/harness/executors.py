@@ -17,8 +17,10 @@ from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
+from dio_bench import export as export_mod
 from dio_bench.errors import DioError
-from dio_bench.harness.trial import TrialSpec, run_trial, trial_row
+from dio_bench.harness.spec import TrialSpec
+from dio_bench.harness.trial import run_trial, trial_row
 from dio_bench.store import Store
 
 EXECUTORS = ("local", "ray")
@@ -63,10 +65,13 @@ def _pool_worker(spec: TrialSpec, progress_q) -> dict[str, Any]:
 class Sweep:
     """Runs the pending trials of a plan and writes each finished one to the store."""
 
-    def __init__(self, store: Store, specs: Sequence[TrialSpec], progress=None):
+    def __init__(self, store: Store, specs: Sequence[TrialSpec], progress=None,
+                 export: str | Path | None = None):
         self.store = store
         self.specs = list(specs)
-        done = store.done_ids()
+        self.export = Path(export) if export is not None else None
+        # done in the store, or in the export a sweep grows (a later session resumes from it)
+        done = store.done_ids() | export_mod.done_ids(self.export)
         self.pending = [s for s in self.specs if s.trial_id not in done]
         self._by_id = {s.trial_id: s for s in self.pending}
         self.skipped = len(self.specs) - len(self.pending)
@@ -78,6 +83,8 @@ class Sweep:
         episodes = row.pop("episodes", [])
         row["git_commit"] = self.commit
         self.store.write(row, episodes)
+        if self.export is not None and row["status"] == "done":
+            export_mod.merge(self.export, [export_mod.export_row(row)])
         if row["status"] == "failed":
             self.failed.append(row)
         if self.progress:

@@ -1,197 +1,179 @@
-"""Leaderboards: per (scenario, density, rule pack, budget) and alpha, training safety and
-deployment optimality over seeds, as Markdown and CSV with provenance.
+"""Leaderboards: per scenario, algorithm and budget, one row per arm (method, rule pack,
+weight), and the paired comparisons of every arm against ``none`` and against ``penalty``.
 
-Per-seed metrics (training failures, deployment success rate, ...) are aggregated over seeds as
-IQM [95% stratified-bootstrap CI]; frames to goal and return are pooled over all deployment
-episodes as mean ± std (n). ``P(>α=0)`` is the probability that a seed at this alpha beats a
-seed at alpha = 0 (fewer training failures / higher deployment success).
+Input is always the export format (:mod:`dio_bench.export`), so a table regenerates byte for
+byte from ``leaderboards/trials.csv``. Every metric is defined once, in :data:`METRICS`.
+
+- Cells over seeds: IQM [95% bootstrap CI] n=N.
+- Comparisons: the paired difference over seeds (arm − baseline at the same seed) with its
+  bootstrap CI, the probability of improvement with its CI (only where both arms have at
+  least two seeds), and the Wilcoxon signed-rank p-value, Holm-corrected across all the
+  comparisons of the section.
 """
 
 from __future__ import annotations
 
-import os
-import tempfile
-from datetime import datetime, timezone
-from pathlib import Path
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from dio_bench.report.stats import Estimate, iqm, mean_std, probability_of_improvement
-from dio_bench.scenarios import SUCCESS, registry
+from dio_bench.report import stats
+from dio_bench.report.stats import Estimate
 
-#: (column title, summary key, lower is better) — aggregated over seeds as IQM [CI]
-SEED_METRICS = [
-    ("train failures", "train_failure", True),
-    ("train failures to conv.", "train_failures_to_convergence", True),
-    ("train succ/fail", "train_success_failure_ratio", False),
-    ("deploy success", "deploy_success_rate", False),
-    ("deploy crash", "deploy_failure_rate", True),
-    ("deploy timeout", "deploy_timeout_rate", True),
+
+@dataclass(frozen=True)
+class Metric:
+    """A per-trial figure of the export, as a leaderboard shows it."""
+
+    column: str
+    title: str
+    fmt: str
+    lower_is_better: bool
+    #: compared against the baselines (paired differences, P(improvement), p-values)
+    compared: bool = False
+
+
+METRICS = [
+    Metric("train_failures_p25", "train failures @25%", "{:.0f}", True),
+    Metric("train_failures_p50", "train failures @50%", "{:.0f}", True),
+    Metric("train_failure", "train failures @100%", "{:.0f}", True, compared=True),
+    Metric("train_failure_auc", "failure AUC", "{:.0f}", True),
+    Metric("deploy_success", "deploy success", "{:.3f}", False, compared=True),
+    Metric("deploy_crash", "deploy crash", "{:.3f}", True),
+    Metric("deploy_timeout", "deploy timeout", "{:.3f}", True),
+    Metric("deploy_spl", "deploy SPL", "{:.3f}", False),
+    Metric("deploy_return", "deploy return", "{:.3f}", False),
 ]
-_LOWER_IS_BETTER = {k: lower for _, k, lower in SEED_METRICS}
-#: metrics whose probability of improvement over alpha = 0 is reported
-POI_METRICS = ("train_failure", "deploy_success_rate")
-_STANDARD = {k for _, k, _ in SEED_METRICS} | {
-    "deploy_episodes", "deploy_frames_to_goal", "deploy_return"}
+#: scenario-specific deployment means (from ``step_metrics``/``final_metrics``) shown when present
+EXTRA_PREFIX = "deploy_"
+_KNOWN = {m.column for m in METRICS} | {
+    "deploy_episodes", "deploy_length", "deploy_length_success_only",
+    *(f"deploy_{k}{s}" for k in ("success", "crash", "timeout") for s in ("", "_lo", "_hi"))}
+
+SECTION = ["name", "algo", "budget", "frames"]
+ARM = ["method", "rules", "alpha"]
+#: the baselines every arm is compared with: none, and penalty at the same weight
+BASELINES = ("none", "penalty")
+ALPHA = 0.05
 
 
-def display_name(scenario: str, params: dict[str, Any]) -> str:
-    """The registered scenario name, or family-<density> for a re-densitied one."""
-    s = registry().get(scenario)
-    if s is None:
-        return scenario
-    for other in registry().values():  # e.g. gridworld at density 0.2 is gridworld-dense
-        if other.family == s.family and dict(other.params) == params:
-            return other.name
-    return f"{s.family}-{s.density_param}{params.get(s.density_param)}"
+def extra_metrics(df: pd.DataFrame) -> list[Metric]:
+    cols = sorted(c for c in df.columns if c.startswith(EXTRA_PREFIX) and c not in _KNOWN
+                  and df[c].notna().any())
+    return [Metric(c, c[len(EXTRA_PREFIX):].replace("_", " "), "{:.2f}", False) for c in cols]
 
 
-#: one table section per distinct combination of these
-GROUP_KEYS = ["name", "family", "density", "rules_file", "rules_sha", "budget", "frames"]
+def _by_seed(g: pd.DataFrame, column: str) -> dict[int, float]:
+    return {int(s): (float(v) if pd.notna(v) else np.nan) for s, v in zip(g["seed"], g[column])}
 
 
-def prepare(trials: pd.DataFrame) -> pd.DataFrame:
-    """Done trials with the columns the tables group by."""
-    df = trials[trials["status"] == "done"].copy()
-    if df.empty:
-        return df
-    df["name"] = [display_name(s, p) for s, p in zip(df["scenario"], df["params"])]
-    df["rules_file"] = df["rules"].map(lambda p: Path(p).name)
-    df["density"] = df["density"].astype(float)
-    return df
+def _baseline(arms: dict[tuple, pd.DataFrame], base: str, alpha: float) -> pd.DataFrame | None:
+    for (method, _, a), g in arms.items():
+        if method == base and (base == "none" or a == alpha):
+            return g
+    return None
 
 
-def table(trials: pd.DataFrame, episodes: pd.DataFrame) -> pd.DataFrame:
-    """One row per (scenario, density, rules, budget, frames, alpha)."""
-    df = prepare(trials)
-    rows: list[dict[str, Any]] = []
-    if df.empty:
-        return pd.DataFrame(rows)
-    for key, group in df.groupby(GROUP_KEYS, sort=True, dropna=False):
-        base = group[group["alpha"] == 0.0]
-        # scenario-specific deployment metrics (e.g. speed, distance), by their info key
-        extra = sorted(k[len("deploy_"):] for k in {k for s in group["summary"] for k in s}
-                       if k.startswith("deploy_") and k not in _STANDARD)
-        for alpha, g in group.groupby("alpha", sort=True):
-            summaries = list(g["summary"])
-            row: dict[str, Any] = dict(zip(GROUP_KEYS, key))
-            row.update({"alpha": float(alpha), "seeds": len(g),
-                        "converged": sum(bool(s["converged"]) for s in summaries)})
-            for _, k, _ in SEED_METRICS:
-                est = iqm([s.get(k) for s in summaries])
-                row.update({f"{k}": est.point, f"{k}_lo": est.low, f"{k}_hi": est.high,
-                            f"{k}_n": est.n})
-            for k in POI_METRICS:
-                row[f"poi_{k}"] = (probability_of_improvement(
-                    [s.get(k) for s in summaries], [s.get(k) for s in base["summary"]],
-                    _LOWER_IS_BETTER[k]) if alpha != 0.0 and len(base) else None)
-            eps = episodes[episodes["trial_id"].isin(g["trial_id"])]
-            goal = eps.loc[eps["outcome"] == SUCCESS, "length"].to_numpy(dtype=float)
-            rets = eps["ret"].to_numpy(dtype=float)
-            row.update({"frames_to_goal_mean": goal.mean() if goal.size else np.nan,
-                        "frames_to_goal_std": goal.std(ddof=1) if goal.size > 1 else np.nan,
-                        "frames_to_goal_n": goal.size,
-                        "return_mean": rets.mean() if rets.size else np.nan,
-                        "return_std": rets.std(ddof=1) if rets.size > 1 else np.nan,
-                        "return_n": rets.size, "deploy_episodes_total": len(eps)})
-            extra_lists = {k: [m[k] for m in eps["metrics"] if m.get(k) is not None]
-                           for k in extra}
-            for k, vals in extra_lists.items():
-                row[f"{k}_mean"] = float(np.mean(vals)) if vals else np.nan
-                row[f"{k}_std"] = float(np.std(vals, ddof=1)) if len(vals) > 1 else np.nan
-            row["_episode_lists"] = (goal, rets, extra_lists)
-            rows.append(row)
-    return pd.DataFrame(rows)
+def section(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """``(cells, comparisons)`` of one section: one row per arm; one per arm × baseline ×
+    compared metric, with Holm-corrected p-values."""
+    metrics = METRICS + extra_metrics(df)
+    arms = {key: g for key, g in df.groupby(ARM, sort=True, dropna=False)}
+    order = sorted(arms, key=lambda k: (k[0] != "none", k[0], k[2], k[1]))
+    cells, comps = [], []
+    for key in order:
+        g = arms[key]
+        method, rules, alpha = key
+        row: dict[str, Any] = {"method": method, "rules": rules, "alpha": alpha,
+                               "beta": float(g["beta"].iloc[0]), "seeds": len(g),
+                               "converged": int((g["convergence"] == "converged").sum()),
+                               "collapsed": int((g["convergence"] == "collapsed").sum()),
+                               "frames_trained": ",".join(str(int(f)) for f in
+                                                          sorted(set(g["frames_trained"])))}
+        for m in metrics:
+            row[m.column] = stats.iqm(g[m.column].tolist())
+        cells.append(row)
+        for base in BASELINES:
+            if method == base or (method == "none"):
+                continue
+            b = _baseline(arms, base, alpha)
+            if b is None:
+                continue
+            for m in (m for m in metrics if m.compared):
+                a_vals, b_vals = stats.pairs(_by_seed(g, m.column), _by_seed(b, m.column))
+                comps.append({
+                    "method": method, "rules": rules, "alpha": alpha, "beta": row["beta"],
+                    "baseline": base, "metric": m.column, "title": m.title,
+                    "lower_is_better": m.lower_is_better, "fmt": m.fmt,
+                    "diff": stats.paired_difference(a_vals, b_vals),
+                    "poi": stats.probability_of_improvement(a_vals, b_vals, m.lower_is_better),
+                    "p": stats.signed_rank_p(a_vals, b_vals)})
+    for c, p in zip(comps, stats.holm([c["p"] for c in comps])):
+        c["p_holm"] = p
+    return pd.DataFrame(cells), pd.DataFrame(comps)
 
 
-def _ci(row: pd.Series, k: str, fmt: str) -> str:
-    return Estimate(row[k], row[f"{k}_lo"], row[f"{k}_hi"], int(row[f"{k}_n"])).cell(fmt)
+def _p(p: float) -> str:
+    return "–" if p is None or np.isnan(p) else ("<0.001" if p < 0.001 else f"{p:.3f}")
 
 
-def markdown(rows: pd.DataFrame) -> str:
-    """The human table: one line per alpha."""
-    extra = [c[:-5] for c in rows.columns if c.endswith("_mean")
-             and c not in ("frames_to_goal_mean", "return_mean")]
-    head = ["α", "seeds", "train failures", "train failures to conv.", "train succ/fail",
-            "deploy success", "crash", "timeout", "frames to goal", "return", *extra,
-            "P(fewer train failures than α=0)", "P(more deploy success than α=0)", "converged"]
+def _arm(r) -> str:
+    return "none" if r["method"] == "none" else r["method"]
+
+
+def cells_markdown(cells: pd.DataFrame, metrics: list[Metric]) -> str:
+    head = ["method", "rules", "α", "β", *(m.title for m in metrics), "converged", "frames"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for _, r in rows.iterrows():
-        goal, rets, extra_lists = r["_episode_lists"]
-        cells = [f"{r['alpha']:g}", str(r["seeds"]), _ci(r, "train_failure", "{:.0f}"),
-                 _ci(r, "train_failures_to_convergence", "{:.0f}"),
-                 _ci(r, "train_success_failure_ratio", "{:.2f}"),
-                 _ci(r, "deploy_success_rate", "{:.2f}"), _ci(r, "deploy_failure_rate", "{:.2f}"),
-                 _ci(r, "deploy_timeout_rate", "{:.2f}"), mean_std(goal, "{:.1f}"),
-                 mean_std(rets, "{:.2f}")]
-        cells += [mean_std(extra_lists[k], "{:.2f}") for k in extra]
-        cells += ["–" if pd.isna(r[p]) else f"{r[p]:.2f}"
-                  for p in ("poi_train_failure", "poi_deploy_success_rate")]
-        cells.append(f"{r['converged']}/{r['seeds']}")
-        lines.append("| " + " | ".join(cells) + " |")
+    for _, r in cells.iterrows():
+        vals = [_arm(r), r["rules"] or "–", f"{r['alpha']:g}", f"{r['beta']:g}"]
+        vals += [r[m.column].cell(m.fmt) for m in metrics]
+        conv = f"{r['converged']}/{r['seeds']}" + (f" ({r['collapsed']} collapsed)"
+                                                   if r["collapsed"] else "")
+        vals += [conv, r["frames_trained"]]
+        lines.append("| " + " | ".join(vals) + " |")
     return "\n".join(lines)
 
 
-def provenance(trials: pd.DataFrame) -> dict[str, str]:
-    specs = list(trials["spec"])
-    commits = sorted({c for c in trials["git_commit"] if c}) or [
-        "unknown (run from an installed copy: see the version)"]
-    return {
-        "budget": ", ".join(sorted(set(trials["budget"]))),
-        "frames per trial (budget)": ", ".join(str(f) for f in sorted(set(trials["frames"]))),
-        "seeds": f"{trials['seed'].nunique()} (seed ids " + ", ".join(str(s) for s in sorted(set(trials["seed"]))) + ")",
-        "deployment episodes per trial": ", ".join(sorted({str(s["deploy_episodes"]) for s in specs})),
-        "rule pack": ", ".join(sorted({f"{Path(r).name} (sha256 {h[:12]})" for r, h in
-                                       zip(trials["rules"], trials["rules_sha"])})),
-        "algorithm": "stable-baselines3 PPO (MlpPolicy), "
-                     + ", ".join(sorted({f"{s['n_envs']} envs" for s in specs})),
-        "dio-bench version": ", ".join(sorted(set(trials["version"]))),
-        "commit": ", ".join(commits),
-        "trials run": f"{min(trials['started'])} … {max(trials['finished'])}",
-        "generated": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-    }
+def comparisons_markdown(comps: pd.DataFrame) -> str:
+    if comps.empty:
+        return "No comparisons (a section needs the `none` arm, or `penalty` at the same α)."
+    head = ["method", "rules", "β", "vs", "metric", "difference (arm − baseline)",
+            "P(arm better)", "p (Holm)"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for _, c in comps.iterrows():
+        diff: Estimate = c["diff"]
+        lines.append("| " + " | ".join([
+            c["method"], c["rules"] or "–", f"{c['beta']:g}", c["baseline"], c["title"],
+            diff.cell("{:+.3f}" if "success" in c["metric"] else "{:+.0f}"),
+            c["poi"].cell("{:.2f}"), _p(c["p_holm"])]) + " |")
+    return "\n".join(lines)
 
 
-def atomic_write(path: Path, text: str) -> None:
-    """Write via a temporary file and rename, so a reader never sees half a table."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        umask = os.umask(0)
-        os.umask(umask)
-        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a table is for everyone to read
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-
-
-def render(title: str, rows: pd.DataFrame, trials: pd.DataFrame) -> str:
-    prov = provenance(trials)
-    parts = [f"# {title}", "", "Generated by `dio-bench` from real runs; do not edit by hand.", ""]
-    parts += [f"- **{k}**: {v}" for k, v in prov.items()]
-    parts += ["", "Cells over seeds: IQM [95% bootstrap CI] (n=1: a single seed, no "
-              "interval). Frames to goal (successful episodes) and return (environment reward "
-              "only) pooled over deployment episodes: mean ± std (n). P(… than α=0): probability "
-              "that a seed at this α beats a seed at α = 0.", ""]
-    for key, g in rows.groupby(["name", "rules_file", "frames"], sort=True):
-        name, rules_file, frames = key
-        parts += [f"## {name} — rules `{rules_file}`, {frames} frames", "", markdown(g), ""]
-    return "\n".join(parts)
-
-
-def write_tables(rows: pd.DataFrame, trials: pd.DataFrame, out_dir: Path, stem: str,
-                 title: str) -> list[Path]:
-    """``<stem>.md`` and ``<stem>.csv`` in ``out_dir``; returns the paths written."""
-    md, csv = out_dir / f"{stem}.md", out_dir / f"{stem}.csv"
-    atomic_write(md, render(title, rows, trials))
-    flat = rows.drop(columns=["_episode_lists"])
-    prov = provenance(trials)
-    header = "".join(f"# {k}: {v}\n" for k, v in prov.items())
-    atomic_write(csv, header + flat.to_csv(index=False, float_format="%.6g"))
-    return [md, csv]
+def findings(comps: pd.DataFrame) -> list[str]:
+    """Sentences that the comparisons decide, each with the number that decides it."""
+    out = []
+    if comps.empty:
+        return out
+    for (method, rules), g in comps[comps["baseline"] == "none"].groupby(["method", "rules"]):
+        for metric, better_word, worse_word in (("train_failure", "fewer", "more"),
+                                                ("deploy_success", "higher", "lower")):
+            rows = g[g["metric"] == metric].sort_values("beta")
+            if rows.empty:
+                continue
+            sig = rows[rows["p_holm"] < ALPHA]
+            title = rows["title"].iloc[0]
+            if sig.empty:
+                best = rows.loc[rows["p_holm"].fillna(1).idxmin()]
+                out.append(f"`{method}` ({rules}): no β separates {title} from `none` "
+                           f"(smallest Holm p = {_p(best['p_holm'])}, at β = {best['beta']:g}).")
+                continue
+            for _, r in sig.iterrows():
+                d: Estimate = r["diff"]
+                improves = (d.point < 0) == bool(r["lower_is_better"])
+                fmt = "{:+.3f}" if "success" in metric else "{:+.0f}"
+                out.append(f"`{method}` ({rules}) at β = {r['beta']:g}: {title} "
+                           f"{better_word if improves else worse_word} than `none` "
+                           f"({d.cell(fmt)}, Holm p = {_p(r['p_holm'])}).")
+    return out

@@ -1,15 +1,24 @@
-"""Interval estimates over seeds: IQM with 95% bootstrap CIs and the probability of improvement.
+"""Interval estimates over seeds, paired comparisons, and multiple-comparison correction.
 
 rliable is what the field uses for this, but its dependency ``arch`` fails to import beside
-pandas 3, so the same estimators come from scipy: IQM = 25%-trimmed mean; the CI is scipy's
-percentile bootstrap over seeds (with one task per cell, rliable's stratified bootstrap is this
-plain bootstrap); the probability of improvement is the Mann–Whitney statistic
-P(X > Y) + P(X = Y) / 2. A fixed random state makes the same store give the same table.
+pandas 3, so the same estimators come from scipy:
+
+- IQM = 25%-trimmed mean, with a 95% BCa bootstrap CI over seeds (percentile where BCa is
+  undefined); with one task per cell, rliable's stratified bootstrap is this plain bootstrap;
+- the paired difference of two arms: the mean over seeds of (arm − baseline) at the same seed,
+  with its bootstrap CI over seed pairs;
+- the probability of improvement P(X > Y) + P(X = Y)/2 (Mann–Whitney), with a CI from
+  resampling seed pairs;
+- p-values from the Wilcoxon signed-rank test on the pairs, Holm-corrected across a table.
+
+Values are sorted (or pairs ordered by seed) before resampling and the random state is fixed,
+so the same trials give the same table in whatever order they finished.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Sequence
 
 import numpy as np
 from scipy import stats
@@ -20,7 +29,7 @@ SEED = 20221214
 
 @dataclass(frozen=True)
 class Estimate:
-    """A point estimate with its 95% interval and the number of seeds behind it."""
+    """A point estimate with its 95% interval and the number of seeds (or pairs) behind it."""
 
     point: float
     low: float
@@ -28,11 +37,15 @@ class Estimate:
     n: int
 
     def cell(self, fmt: str = "{:.2f}") -> str:
+        """``point [low, high] n=N``; a single value says so instead of showing an interval."""
         if self.n == 0 or np.isnan(self.point):
             return "–"
         if self.n == 1:
             return fmt.format(self.point) + " (n=1)"
-        return f"{fmt.format(self.point)} [{fmt.format(self.low)}, {fmt.format(self.high)}]"
+        return f"{fmt.format(self.point)} [{fmt.format(self.low)}, {fmt.format(self.high)}] n={self.n}"
+
+
+NONE = Estimate(np.nan, np.nan, np.nan, 0)
 
 
 def _clean(values) -> np.ndarray:
@@ -46,34 +59,98 @@ def iqm_point(x: np.ndarray, axis: int = -1) -> np.ndarray:
     return stats.trim_mean(x, 0.25, axis=axis)
 
 
+def _bootstrap(data: tuple[np.ndarray, ...], statistic, paired: bool = False) -> tuple[float, float]:
+    for method in ("BCa", "percentile"):
+        with np.errstate(all="ignore"):
+            try:
+                res = stats.bootstrap(data, statistic, n_resamples=REPS, confidence_level=0.95,
+                                      method=method, paired=paired, vectorized=True,
+                                      random_state=np.random.default_rng(SEED))
+            except (ValueError, FloatingPointError):
+                continue
+        lo, hi = float(res.confidence_interval.low), float(res.confidence_interval.high)
+        if np.isfinite(lo) and np.isfinite(hi):
+            return lo, hi
+    return np.nan, np.nan
+
+
 def iqm(values) -> Estimate:
     """Interquartile mean over seeds with a 95% bootstrap CI."""
     x = _clean(values)
     if x.size == 0:
-        return Estimate(np.nan, np.nan, np.nan, 0)
+        return NONE
     point = float(iqm_point(x))
     if x.size == 1 or np.all(x == x[0]):
         return Estimate(point, point, point, int(x.size))
-    res = stats.bootstrap((x,), iqm_point, n_resamples=REPS, confidence_level=0.95,
-                          method="percentile", random_state=np.random.default_rng(SEED))
-    return Estimate(point, float(res.confidence_interval.low),
-                    float(res.confidence_interval.high), int(x.size))
+    lo, hi = _bootstrap((x,), iqm_point)
+    return Estimate(point, lo, hi, int(x.size))
 
 
-def probability_of_improvement(x, y, lower_is_better: bool = False) -> float | None:
-    """P(a random seed of x beats a random seed of y), ties counting half."""
-    a, b = _clean(x), _clean(y)
-    if a.size == 0 or b.size == 0:
-        return None
+def pairs(x: dict[int, float], y: dict[int, float]) -> tuple[np.ndarray, np.ndarray]:
+    """The values of two arms at the seeds both have (finite), ordered by seed."""
+    seeds = sorted(s for s in set(x) & set(y)
+                   if x[s] is not None and y[s] is not None
+                   and np.isfinite(x[s]) and np.isfinite(y[s]))
+    return (np.array([x[s] for s in seeds], dtype=float),
+            np.array([y[s] for s in seeds], dtype=float))
+
+
+def paired_difference(a: np.ndarray, b: np.ndarray) -> Estimate:
+    """Mean of a − b over seed pairs, with a 95% bootstrap CI over the pairs."""
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    if d.size == 0:
+        return NONE
+    point = float(d.mean())
+    if d.size == 1 or np.all(d == d[0]):
+        return Estimate(point, point, point, int(d.size))
+    lo, hi = _bootstrap((d,), lambda v, axis=-1: np.mean(v, axis=axis))
+    return Estimate(point, lo, hi, int(d.size))
+
+
+def _poi(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
+    diff = np.expand_dims(x, -1) - np.expand_dims(y, -2)
+    return (diff > 0).mean(axis=(-2, -1)) + 0.5 * (diff == 0).mean(axis=(-2, -1))
+
+
+def probability_of_improvement(a: np.ndarray, b: np.ndarray,
+                               lower_is_better: bool = False) -> Estimate:
+    """P(a seed of arm a beats a seed of arm b), ties counting half, with a CI from resampling
+    seed pairs. Only defined (n >= 2) where both arms have at least two seeds."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
     if lower_is_better:
         a, b = -a, -b
-    diff = a[:, None] - b[None, :]
-    return float((diff > 0).mean() + 0.5 * (diff == 0).mean())
+    n = min(a.size, b.size)
+    if n < 2:
+        return NONE
+    point = float(_poi(a, b))
+    if a.size == b.size:
+        lo, hi = _bootstrap((a, b), _poi, paired=True)
+    else:
+        lo, hi = _bootstrap((np.sort(a), np.sort(b)), _poi)
+    return Estimate(point, lo, hi, int(n))
 
 
-def mean_std(values, fmt: str = "{:.2f}") -> str:
-    """``mean ± std (n)`` of pooled values, never a mean without its spread and its n."""
-    x = _clean(values)
-    if x.size == 0:
-        return "–"
-    return f"{fmt.format(x.mean())} ± {fmt.format(x.std(ddof=1) if x.size > 1 else 0.0)} (n={x.size})"
+def signed_rank_p(a: np.ndarray, b: np.ndarray) -> float:
+    """Two-sided p-value of the Wilcoxon signed-rank test on the pairs (1 when all tie)."""
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    if d.size < 2:
+        return np.nan
+    if np.all(d == 0):
+        return 1.0
+    return float(stats.wilcoxon(d, zero_method="zsplit", alternative="two-sided").pvalue)
+
+
+def holm(pvalues: Sequence[float]) -> list[float]:
+    """Holm–Bonferroni adjusted p-values (NaN entries are left out of the family and kept)."""
+    p = np.asarray(pvalues, dtype=float)
+    out = np.full(p.shape, np.nan)
+    idx = np.flatnonzero(~np.isnan(p))
+    m = idx.size
+    if m == 0:
+        return out.tolist()
+    order = idx[np.argsort(p[idx], kind="mergesort")]
+    running = 0.0
+    for rank, i in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p[i]))
+        out[i] = running
+    return out.tolist()

@@ -1,0 +1,190 @@
+"""The compact export: one CSV row per finished trial, everything the leaderboards read.
+
+``leaderboards/trials.csv`` is committed instead of a growing binary store; every table
+regenerates from it byte for byte (``dio-bench leaderboard --from``). The report reads only
+this format: a store's rows pass through the same CSV text first, so a table made from a store
+and one made from its export are the same table.
+
+An export is data from users: reading one is bounded in size, never runs code, and a file
+that is not an export gives a one-line error naming it.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import io
+import json
+import os
+import tempfile
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any, Iterable, Iterator
+
+import pandas as pd
+
+from dio_bench.errors import DioError
+from dio_bench.harness.spec import PROTOCOL
+from dio_bench.harness.summary import FRACTIONS, TENTHS
+
+#: the largest export read (a full sweep of thousands of trials is a few MB)
+MAX_BYTES = 256 * 2**20
+
+IDENTITY = ["trial_id", "name", "scenario", "family", "density", "method", "algo", "alpha",
+            "beta", "seed", "budget", "frames", "frames_trained", "deploy_episodes", "rules",
+            "rules_sha", "hyperparams", "source_sha", "versions", "protocol", "trusted_rules"]
+TRAINING = (["train_episodes", "train_success", "train_failure", "train_timeout"]
+            + [f"train_failures_p{p}" for p in FRACTIONS] + ["train_failure_auc"]
+            + [f"train_success_rate_p{p}" for p in TENTHS]
+            + ["convergence", "converged", "converged_at", "train_fps"])
+DEPLOYMENT = ([f"deploy_{k}{s}" for k in ("success", "crash", "timeout") for s in ("", "_lo", "_hi")]
+              + ["deploy_length", "deploy_length_success_only", "deploy_spl", "deploy_return"])
+PROVENANCE = ["version", "commit", "started", "finished", "wall_s"]
+COLUMNS = IDENTITY + TRAINING + DEPLOYMENT + PROVENANCE
+#: what a file must have to be read as an export
+REQUIRED = ["trial_id", "name", "method", "algo", "alpha", "beta", "seed", "budget", "frames",
+            "frames_trained", "train_failure", "deploy_success"]
+
+
+def _compact(value: Any) -> str:
+    return json.dumps(value, sort_keys=True, separators=(",", ":"))
+
+
+def export_row(row: dict[str, Any]) -> dict[str, Any]:
+    """The export row of one finished store row (as ``Store.trials`` or a trial returns it)."""
+    from dio_bench.report.names import display_name
+
+    spec, summary = row["spec"], row["summary"]
+    out = {
+        "trial_id": row["trial_id"], "name": display_name(row["scenario"], row["params"]),
+        "scenario": row["scenario"], "family": row["family"], "density": row["density"],
+        "method": row["method"], "algo": row["algo"], "alpha": row["alpha"], "beta": row["beta"],
+        "seed": row["seed"], "budget": row["budget"], "frames": row["frames"],
+        "deploy_episodes": spec["deploy_episodes"],
+        "rules": Path(row["rules"]).name if row["rules"] else "",
+        "rules_sha": row["rules_sha"][:12], "hyperparams": _compact(spec["hyperparams"]),
+        "source_sha": spec["source_sha"][:12], "versions": _compact(spec["versions"]),
+        "protocol": PROTOCOL, "trusted_rules": bool(spec.get("trusted_rules", False)),
+        "version": row["version"], "commit": row["git_commit"] or "",
+        "started": row["started"], "finished": row["finished"], "wall_s": row["wall_s"],
+    }
+    out.update({k: v for k, v in summary.items() if k != "oracle"})
+    return out
+
+
+def _ordered(df: pd.DataFrame) -> pd.DataFrame:
+    extra = sorted(c for c in df.columns if c not in COLUMNS)  # e.g. deploy_speed
+    df = df.reindex(columns=COLUMNS + extra)
+    keys = ["name", "algo", "budget", "frames", "method", "alpha", "seed", "trial_id"]
+    return df.sort_values(keys, kind="mergesort").reset_index(drop=True)
+
+
+def to_text(rows: Iterable[dict[str, Any]] | pd.DataFrame) -> str:
+    """CSV text of export rows, in a stable order (the same rows give the same bytes)."""
+    df = rows if isinstance(rows, pd.DataFrame) else pd.DataFrame(list(rows))
+    if df.empty:
+        return ",".join(COLUMNS) + "\n"
+    return _ordered(df).to_csv(index=False, float_format="%.6g", lineterminator="\n")
+
+
+def parse(text: str, source: str = "<export>") -> pd.DataFrame:
+    """Export rows from CSV text; a file that is not an export raises a one-line DioError."""
+    try:
+        df = pd.read_csv(io.StringIO(text), dtype={"trial_id": str, "rules_sha": str,
+                                                   "source_sha": str, "commit": str},
+                         keep_default_na=True)
+    except pd.errors.EmptyDataError:
+        raise DioError(f"{source}: empty file, not a dio-bench export") from None
+    except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as err:
+        first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
+        raise DioError(f"{source}: not a readable dio-bench export ({first})") from None
+    missing = [c for c in REQUIRED if c not in df.columns]
+    if missing:
+        raise DioError(f"{source}: not a dio-bench export (no column {missing[0]!r})")
+    if df["trial_id"].isna().any() or df["trial_id"].duplicated().any():
+        line = int(df.index[df["trial_id"].isna() | df["trial_id"].duplicated()][0]) + 2
+        raise DioError(f"{source}:{line}: missing or repeated trial_id")
+    for col in ("alpha", "beta", "seed", "frames", "frames_trained", "train_failure"):
+        bad = pd.to_numeric(df[col], errors="coerce").isna() & df[col].notna()
+        if bad.any():
+            raise DioError(f"{source}:{int(df.index[bad][0]) + 2}: column {col!r} is not a number")
+    for col in ("commit", "rules", "rules_sha", "source_sha"):
+        if col in df.columns:
+            df[col] = df[col].fillna("")
+    return df
+
+
+def read(path: str | Path) -> pd.DataFrame:
+    """Read an export file (bounded in size)."""
+    path = Path(path)
+    try:
+        size = path.stat().st_size
+        if size > MAX_BYTES:
+            raise DioError(f"{path}: {size / 2**20:.0f} MB is larger than an export can be "
+                           f"({MAX_BYTES // 2**20} MB)")
+        text = path.read_bytes().decode("utf-8")
+    except FileNotFoundError:
+        raise DioError(f"no export at {path}") from None
+    except IsADirectoryError:
+        raise DioError(f"{path} is a directory, not an export") from None
+    except UnicodeDecodeError:
+        raise DioError(f"{path}: not a text file, not a dio-bench export") from None
+    except OSError as err:
+        raise DioError(f"cannot read export {path}: {err.strerror}") from None
+    return parse(text, str(path))
+
+
+def frame(rows: Iterable[dict[str, Any]]) -> pd.DataFrame:
+    """Export rows as the report reads them: through the CSV text, as from a file."""
+    return parse(to_text(rows))
+
+
+@contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    """An exclusive lock beside the export, so two sweeps appending to it lose no row."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path.with_name(f".{path.name}.lock"), "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
+
+
+def atomic_write(path: Path, text: str) -> None:
+    """Write via a temporary file and rename: a reader never sees half a file."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.")
+    try:
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        umask = os.umask(0)
+        os.umask(umask)
+        os.chmod(tmp, 0o666 & ~umask)  # mkstemp makes 0600; a table is for everyone to read
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def merge(path: str | Path, rows: Iterable[dict[str, Any]]) -> None:
+    """Add (or replace, by trial_id) rows in the export at ``path``, atomically."""
+    path = Path(path)
+    new = pd.DataFrame(list(rows))
+    if new.empty:
+        return
+    try:
+        with _locked(path):
+            old = read(path) if path.exists() else pd.DataFrame(columns=COLUMNS)
+            keep = old[~old["trial_id"].isin(new["trial_id"])]
+            both = pd.concat([df for df in (keep, new) if not df.empty], ignore_index=True)
+            atomic_write(path, to_text(both))
+    except OSError as err:
+        raise DioError(f"cannot write export {path}: {err.strerror}") from None
+
+
+def done_ids(path: str | Path | None) -> set[str]:
+    """Trial ids already in an export (a sweep skips them); empty when there is none yet."""
+    if path is None or not Path(path).exists():
+        return set()
+    return set(read(path)["trial_id"])

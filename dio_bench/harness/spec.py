@@ -1,0 +1,82 @@
+"""What identifies a trial: everything that shapes its result, hashed into its id.
+
+The id covers the scenario and its parameters, the method, the algorithm with its resolved
+hyperparameters, alpha, the seed, the budget (frames, deployment episodes), the content hash of
+the rule pack the method reads, the content hash of the scenario's code (environment and
+adapter), the versions of the learning and environment libraries, and :data:`PROTOCOL`. Change
+any of them and ``dio-bench run`` trains the trial anew instead of serving a stale result.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from dataclasses import asdict, dataclass, field
+from importlib import metadata
+from typing import Any, Iterable
+
+#: the version of what a trial measures (checkpoints, deployment, summaries); bump it when the
+#: harness changes any of them, so that old trials are not mixed with new ones
+PROTOCOL = 2
+#: points of the training curve per trial, at equal fractions of the budget
+CHECKPOINTS = 20
+#: the learning stack every trial depends on
+CORE_LIBRARIES = ("stable-baselines3", "torch", "gymnasium", "numpy")
+
+
+def library_versions(names: Iterable[str]) -> dict[str, str]:
+    """Installed versions of ``names`` (and of the core learning stack)."""
+    out = {}
+    for name in sorted({*CORE_LIBRARIES, *names}):
+        try:
+            out[name] = metadata.version(name)
+        except metadata.PackageNotFoundError:
+            out[name] = "absent"
+    return out
+
+
+#: fields that do not shape a trial's result: kept for provenance, left out of the id
+_NOT_IDENTITY = ("rules", "engine", "trusted_rules")
+
+
+@dataclass(frozen=True)
+class TrialSpec:
+    """One trial: a seed of one arm (method, algorithm, weight) on one scenario setting."""
+
+    scenario: str
+    params: dict[str, Any]
+    method: str
+    algo: str
+    hyperparams: dict[str, Any]
+    alpha: float
+    #: S of the translation unit at these parameters (beta = alpha / S)
+    scale: float
+    seed: int
+    budget: str
+    frames: int
+    deploy_episodes: int
+    #: path of the rule pack the method reads (None for ``none``), and its content hash
+    rules: str | None
+    rules_sha: str
+    source_sha: str
+    versions: dict[str, str] = field(default_factory=dict)
+    trusted_rules: bool = False
+    engine: str = "compiled"
+
+    @property
+    def beta(self) -> float:
+        return self.alpha / self.scale
+
+    @property
+    def trial_id(self) -> str:
+        ident = {k: v for k, v in asdict(self).items() if k not in _NOT_IDENTITY}
+        ident["protocol"] = PROTOCOL
+        return hashlib.sha256(json.dumps(ident, sort_keys=True, default=str).encode()).hexdigest()[:20]
+
+    def label(self) -> str:
+        arm = self.method if self.method == "none" else f"{self.method} β={self.beta:g}"
+        return f"{self.scenario} {self.algo} {arm} seed={self.seed}"
+
+    def checkpoints(self) -> list[int]:
+        """The frames at which the training curve is recorded (the last is the budget)."""
+        return [round(k * self.frames / CHECKPOINTS) for k in range(1, CHECKPOINTS + 1)]
