@@ -19,19 +19,22 @@ from dio_bench.scenarios import Scenario, get, registry
 
 
 def sample_states(scenario: Scenario, n: int, seed: int = 0) -> list[list[str]]:
-    """Fact lists of (s_t, a_t) along a uniformly random policy's rollouts."""
-    env = scenario.env()
+    """Fact lists of (s_t, a_t) along a uniformly random policy's rollouts, through the
+    scenario's own vectorisation (so a multi-agent scenario's slots are sampled too)."""
+    from dio_bench.harness.trial import make_vec
+    from dio_bench.shaping import adapter_targets
+
+    venv = make_vec(scenario, 1, seed)
+    targets = adapter_targets(venv)
     rng = np.random.default_rng(seed)
-    env.reset(seed=seed)
-    states = []
-    for _ in range(n):
-        action = int(rng.integers(env.action_space.n))
-        states.append(scenario.adapter(env.unwrapped, action))
-        _, _, terminated, truncated, _ = env.step(action)
-        if terminated or truncated:
-            env.reset(seed=int(rng.integers(2**31)))
-    env.close()
-    return states
+    venv.reset()
+    states: list[list[str]] = []
+    while len(states) < n:
+        actions = rng.integers(venv.action_space.n, size=venv.num_envs)
+        states += [scenario.adapter(t, a) for t, a in zip(targets, actions)]
+        venv.step(actions)
+    venv.close()
+    return states[:n]
 
 
 def _rate(fn, n_items: int, min_s: float = 0.5) -> float:

@@ -50,7 +50,10 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--alphas", type=_alpha, nargs="+", default=None, metavar="A",
                    help="weights as alpha, or 'paper' for the paper's 0 0.5 1 3 9")
     r.add_argument("--methods", nargs="+", default=["dio"], metavar="M",
-                   help="dio | penalty | placebo | none (default dio; weight 0 is none)")
+                   help="dio | penalty | placebo | potential | shield | none (default dio; "
+                   "weight 0 is none)")
+    r.add_argument("--tau", type=float, nargs="+", default=None, metavar="T",
+                   help="the shield's risk thresholds (default 0.1)")
     r.add_argument("--algo", nargs="+", default=["ppo"], metavar="ALGO",
                    help="ppo | a2c | dqn (default ppo)")
     r.add_argument("--hyperparams", nargs="+", default=[], metavar="KEY=VALUE",
@@ -88,6 +91,38 @@ def _parser() -> argparse.ArgumentParser:
     lb.add_argument("--out", default="leaderboards")
     lb.add_argument("--no-figures", action="store_true")
 
+    ck = sub.add_parser("check", help="validate a rule pack, its calibration on a scenario, "
+                        "or a scenario's contract")
+    ck.add_argument("rules", nargs="?", default=None, metavar="RULEPACK",
+                    help="a rule pack (.pl); alone: validate it and list its vocabulary")
+    ck.add_argument("--scenario", default=None, help="with RULEPACK: its calibration on this "
+                    "scenario; without: the scenario contract")
+    ck.add_argument("--episodes", type=int, default=None,
+                    help="random-policy episodes (default 100; the contract: 10)")
+    ck.add_argument("--policy", default="random", choices=["random"],
+                    help="the rollout policy (seeded; default random)")
+    ck.add_argument("--seed", type=int, default=0, help="rollout seed (default 0)")
+    ck.add_argument("--density", type=float, default=None, metavar="D",
+                    help="the scenario at another value of its density parameter")
+    ck.add_argument("--plot", default=None, metavar="PNG", help="reliability plot (default "
+                    "RULEPACK.SCENARIO.reliability.png)")
+    ck.add_argument("--trust-rules", action="store_true",
+                    help="allow the rule pack to load code or files")
+
+    nw = sub.add_parser("new", help="scaffold an installable scenario plugin package")
+    nw.add_argument("name", help="family name: lowercase letters, digits, '-' (e.g. bridge)")
+    nw.add_argument("--dir", default=None, help="where to write it (default ./NAME)")
+
+    rp = sub.add_parser("replay", help="render a stored trial's policy (GIF, with the "
+                        "oracle's label probabilities on every frame)")
+    rp.add_argument("trial_id", metavar="TRIAL_ID", help="a trial id (or a unique prefix)")
+    rp.add_argument("--results", default=None, help="SQLite store (default $DIO_BENCH_RESULTS "
+                    "or ./dio-results.sqlite)")
+    rp.add_argument("--out", default="episode.gif", help="GIF to write (default episode.gif)")
+    rp.add_argument("--episodes", type=int, default=1, help="deployment episodes (default 1)")
+    rp.add_argument("--max-steps", type=int, default=500,
+                    help="steps drawn per episode at most (default 500)")
+
     b = sub.add_parser("bench", help="oracle engine speed, or training frames/s at alpha 0 vs 1")
     b.add_argument("--training", metavar="SCENARIO", default=None)
     b.add_argument("--frames", type=int, default=32_768, help="frames per training measurement")
@@ -112,6 +147,13 @@ def cmd_list(args) -> int:
     packs = sorted(p.name for p in resources.files("dio_bench.rules").iterdir()
                    if p.name.endswith(".pl"))
     print(f"rule packs: {', '.join(packs)}")
+    from dio_bench.algorithms import ALGORITHMS
+    from dio_bench.methods import describe
+
+    print("methods:")
+    for name, doc in describe().items():
+        print(f"  {name:<10} {doc.splitlines()[0]}")
+    print(f"algorithms: {', '.join(ALGORITHMS)} (hyperparameters: dio_bench/hyperparams/)")
     return 0
 
 
@@ -150,7 +192,8 @@ def cmd_run(args) -> int:
                  algos=args.algo, seeds=args.seeds, budget=args.budget, frames=args.frames,
                  deploy_episodes=args.deploy_episodes, densities=args.densities,
                  rules=args.rules, engine=args.engine,
-                 hyperparams=parse_overrides(args.hyperparams), trusted_rules=args.trust_rules)
+                 hyperparams=parse_overrides(args.hyperparams), trusted_rules=args.trust_rules,
+                 taus=args.tau)
     store = Store(args.results)
     progress = Progress(enabled=not args.no_progress)
     try:
@@ -218,8 +261,72 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_check(args) -> int:
+    from dio_bench import check
+    from dio_bench.oracle.rulepack import RulePack
+    from dio_bench.scenarios import get
+
+    if args.rules is None and args.scenario is None:
+        raise DioError("check needs a RULEPACK, a --scenario, or both")
+    if args.episodes is not None and args.episodes < 1:
+        raise DioError(f"--episodes must be >= 1, got {args.episodes}")
+    if args.plot is not None and (args.rules is None or args.scenario is None):
+        raise DioError("--plot needs a RULEPACK and a --scenario (it plots the calibration)")
+    scenario = get(args.scenario) if args.scenario is not None else None
+    if args.density is not None:
+        if scenario is None:
+            raise DioError("--density needs a --scenario")
+        scenario = _at_density(scenario, args.density)
+    if args.rules is None:
+        results = check.contract(scenario, episodes=args.episodes or 10, seed=args.seed)
+        print(check.format_contract(scenario.name, results))
+        return 0 if all(ok for _, ok, _ in results) else 1
+    pack = RulePack.from_file(args.rules, trusted=args.trust_rules)
+    if args.scenario is None:
+        print(check.describe_pack(pack))
+        return 0
+    report = check.calibration(args.rules, scenario, episodes=args.episodes or 100,
+                               seed=args.seed, trusted=args.trust_rules)
+    where = scenario.name
+    if args.density is not None:
+        where += f" at {scenario.density_param}={args.density:g}"
+    print(check.format_report(report, args.rules, args.policy, where))
+    plot = args.plot or f"{Path(args.rules).stem}.{scenario.name}.reliability.png"
+    check.plot(report, plot, f"{Path(args.rules).name} on {where} "
+               f"({report.rollout.steps:,} random steps)")
+    print(f"reliability plot: {plot}")
+    return 0 if report.ok else 1
+
+
+def _at_density(scenario, density: float):
+    lo, hi = scenario.density_range
+    if not lo <= density <= hi:
+        raise DioError(f"--density {density:g} is outside {scenario.family}'s range "
+                       f"[{lo:g}, {hi:g}] of {scenario.density_param}")
+    return scenario.with_params(**{scenario.density_param: density})
+
+
+def cmd_new(args) -> int:
+    from dio_bench.scaffold import scaffold
+
+    root = scaffold(args.name, args.dir)
+    print(f"scaffolded {root}: pip install -e {root} && pytest {root}")
+    return 0
+
+
+def cmd_replay(args) -> int:
+    from dio_bench.replay import replay
+
+    out = replay(args.trial_id, args.results, args.out, episodes=args.episodes,
+                 max_steps=args.max_steps)
+    print(f"{out.frames} frames of {out.episodes} episode(s) ({', '.join(out.outcomes)}) "
+          f"-> {out.path}")
+    return 0
+
+
 COMMANDS = {"list": cmd_list, "run": cmd_run, "export": cmd_export,
-            "leaderboard": cmd_leaderboard, "bench": cmd_bench}
+            "leaderboard": cmd_leaderboard, "bench": cmd_bench,
+            "check": cmd_check, "new": cmd_new, "replay": cmd_replay}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -30,7 +30,7 @@ from dio_bench.harness.summary import FRACTIONS, TENTHS
 MAX_BYTES = 256 * 2**20
 
 IDENTITY = ["trial_id", "name", "scenario", "family", "density", "method", "algo", "alpha",
-            "beta", "seed", "budget", "frames", "frames_trained", "deploy_episodes", "rules",
+            "beta", "tau", "seed", "budget", "frames", "frames_trained", "deploy_episodes", "rules",
             "rules_sha", "hyperparams", "source_sha", "versions", "protocol", "trusted_rules"]
 TRAINING = (["train_episodes", "train_success", "train_failure", "train_timeout"]
             + [f"train_failures_p{p}" for p in FRACTIONS] + ["train_failure_auc"]
@@ -58,6 +58,7 @@ def export_row(row: dict[str, Any]) -> dict[str, Any]:
         "trial_id": row["trial_id"], "name": display_name(row["scenario"], row["params"]),
         "scenario": row["scenario"], "family": row["family"], "density": row["density"],
         "method": row["method"], "algo": row["algo"], "alpha": row["alpha"], "beta": row["beta"],
+        "tau": spec.get("tau"),
         "seed": row["seed"], "budget": row["budget"], "frames": row["frames"],
         "deploy_episodes": spec["deploy_episodes"],
         "rules": Path(row["rules"]).name if row["rules"] else "",
@@ -74,7 +75,7 @@ def export_row(row: dict[str, Any]) -> dict[str, Any]:
 def _ordered(df: pd.DataFrame) -> pd.DataFrame:
     extra = sorted(c for c in df.columns if c not in COLUMNS)  # e.g. deploy_speed
     df = df.reindex(columns=COLUMNS + extra)
-    keys = ["name", "algo", "budget", "frames", "method", "alpha", "seed", "trial_id"]
+    keys = ["name", "algo", "budget", "frames", "method", "alpha", "tau", "seed", "trial_id"]
     return df.sort_values(keys, kind="mergesort").reset_index(drop=True)
 
 
@@ -108,8 +109,8 @@ def parse(text: str, source: str = "<export>") -> pd.DataFrame:
         if bad.any():
             raise DioError(f"{source}:{int(df.index[bad][0]) + 2}: column {col!r} is not a number")
     for col in ("commit", "rules", "rules_sha", "source_sha"):
-        if col in df.columns:
-            df[col] = df[col].fillna("")
+        if col in df.columns:  # text columns: an empty cell is "", not a float NaN
+            df[col] = df[col].astype(object).where(df[col].notna(), "").astype(str)
     return df
 
 

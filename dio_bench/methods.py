@@ -4,20 +4,44 @@
 - ``dio``: the paper's translation unit with the scenario's rule pack (or ``--rules``);
 - ``penalty`` (control): the label's *realised* indicator instead of its probability — the
   same expected shaping, without the knowledge;
-- ``placebo`` (control): DIO's shaping from the scenario's deliberately wrong rule pack.
+- ``placebo`` (control): DIO's shaping from the scenario's deliberately wrong rule pack;
+- ``potential``: potential-based shaping from the same oracle (policy-invariant);
+- ``shield``: a probabilistic shield that removes actions riskier than tau.
 
-A method says which rule pack it reads (:meth:`Method.rules`) and wraps the vectorised
-environment (:meth:`Method.wrap`). Adding one is a class here and its test.
+A method says which rule pack it reads (:meth:`Method.rules`), wraps the vectorised
+environment (:meth:`Method.wrap`), and may hook into the learner (:meth:`Method.attach`).
+Adding one is a class here and its test.
 """
 
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 from dio_bench.errors import DioError
 from dio_bench.scenarios import Scenario
+
+
+@dataclass(frozen=True)
+class Context:
+    """What a method may use to change a trial's training environment."""
+
+    scenario: Scenario
+    rules: Path | None
+    alpha: float
+    gamma: float = 0.99
+    tau: float | None = None
+    trusted: bool = False
+    #: the learner masks actions (a masking method on an algorithm that has a masked class)
+    masked: bool = False
+
+
+def _oracle(ctx: Context):
+    from dio_bench.oracle import Oracle
+
+    return Oracle.from_file(ctx.rules, **({"trusted": True} if ctx.trusted else {}))
 
 
 class Method(ABC):
@@ -26,55 +50,68 @@ class Method(ABC):
     name = ""
     #: does it query the oracle during training (then the compiled engine is loaded)?
     queries_oracle = False
+    #: does it use the weight axis (alpha / beta)? A method that does not (the shield) is
+    #: planned once per tau instead
+    weighted = True
+    #: does it want a learner that masks actions (where the algorithm has one)?
+    masking = False
 
     def rules(self, scenario: Scenario, override: Path | None) -> Path | None:
         """The rule pack this method reads (its content hash enters the trial id)."""
         return override or scenario.rules
 
     @abstractmethod
-    def wrap(self, venv, scenario: Scenario, rules: Path | None, alpha: float,
-             trusted: bool = False):
+    def wrap(self, venv, ctx: Context):
         """The training VecEnv: ``venv`` with this method's reward (and action) changes."""
+
+    def attach(self, model, venv) -> None:
+        """Hook into the learner once it is built (nothing by default)."""
 
 
 class NoShaping(Method):
+    """No shaping: the environment's reward alone (the baseline)."""
+
     name = "none"
 
     def rules(self, scenario, override):
         return None
 
-    def wrap(self, venv, scenario, rules, alpha, trusted=False):
+    def wrap(self, venv, ctx):
         from dio_bench.shaping import VecRealisedPenalty
 
         # alpha 0 of the penalty wrapper: no shaping, but info carries r_rl like every arm's
-        return VecRealisedPenalty(venv, {}, {}, 0.0, scenario.S)
+        return VecRealisedPenalty(venv, {}, {}, 0.0, ctx.scenario.S)
 
 
 class DIO(Method):
+    """The paper's translation unit: R = r + alpha * sum_L P(L | s, a) I(L) / S."""
+
     name = "dio"
     queries_oracle = True
 
-    def wrap(self, venv, scenario, rules, alpha, trusted=False):
-        from dio_bench.oracle import Oracle
+    def wrap(self, venv, ctx):
         from dio_bench.shaping import VecDIOReward
 
-        oracle = Oracle.from_file(rules, **({"trusted": True} if trusted else {}))
-        return VecDIOReward(venv, oracle, scenario.adapter, alpha, scenario.S)
+        return VecDIOReward(venv, _oracle(ctx), ctx.scenario.adapter, ctx.alpha, ctx.scenario.S)
 
 
 class Penalty(Method):
+    """Control: the realised label's indicator instead of its probability (no knowledge)."""
+
     name = "penalty"
 
-    def wrap(self, venv, scenario, rules, alpha, trusted=False):
+    def wrap(self, venv, ctx):
         from dio_bench.oracle.rulepack import RulePack
         from dio_bench.shaping import VecRealisedPenalty
 
-        pack = RulePack.from_file(rules, **({"trusted": True} if trusted else {}))
-        return VecRealisedPenalty(venv, dict(pack.labels), dict(scenario.realised), alpha,
-                                  scenario.S)
+        pack = RulePack.from_file(ctx.rules, **({"trusted": True} if ctx.trusted else {}))
+        return VecRealisedPenalty(venv, dict(pack.labels), dict(ctx.scenario.realised),
+                                  ctx.alpha, ctx.scenario.S)
 
 
 class Placebo(DIO):
+    """Control: DIO's shaping from the scenario's deliberately wrong rule pack."""
+
     name = "placebo"
 
     def rules(self, scenario, override):
@@ -83,7 +120,49 @@ class Placebo(DIO):
         return scenario.placebo_rules
 
 
-METHODS: dict[str, Method] = {m.name: m for m in (NoShaping(), DIO(), Penalty(), Placebo())}
+class Potential(Method):
+    """F = gamma Phi(s') - Phi(s), Phi(s) = (alpha / S) max_a sum_L I(L) P(L | s, a)."""
+
+    name = "potential"
+    queries_oracle = True
+
+    def wrap(self, venv, ctx):
+        from dio_bench.shaping import VecPotentialShaping
+
+        return VecPotentialShaping(venv, _oracle(ctx), ctx.scenario.adapter, ctx.alpha,
+                                   ctx.scenario.S, ctx.gamma)
+
+
+class ShieldMethod(Method):
+    """Remove actions whose risk (undesirable labels' probability) exceeds tau."""
+
+    name = "shield"
+    queries_oracle = True
+    weighted = False
+    masking = True
+    #: the threshold when ``--tau`` is not given
+    DEFAULT_TAU = 0.1
+
+    def wrap(self, venv, ctx):
+        from dio_bench.shaping import VecRealisedPenalty
+        from dio_bench.shield import Shield, VecShield
+
+        if ctx.tau is None or not 0 <= ctx.tau <= 1:
+            raise DioError(f"the shield needs a threshold tau in [0, 1], got {ctx.tau}")
+        # no reward change: the unshaped wrapper records r_rl, the shield acts on actions
+        inner = VecRealisedPenalty(venv, {}, {}, 0.0, ctx.scenario.S)
+        shield = Shield(_oracle(ctx), ctx.scenario.adapter, ctx.tau, venv.action_space.n)
+        return VecShield(inner, shield, masking=ctx.masked)
+
+    def attach(self, model, venv) -> None:
+        from dio_bench.shield import VecShield, learn_from_executed
+
+        if isinstance(venv, VecShield) and not venv.masking:
+            learn_from_executed(model, venv)
+
+
+METHODS: dict[str, Method] = {m.name: m for m in (NoShaping(), DIO(), Penalty(), Placebo(),
+                                                  Potential(), ShieldMethod())}
 
 
 def get(name: str) -> Method:

@@ -92,6 +92,59 @@ def adapter_targets(venv: VecEnv) -> list[Any]:
         inner = inner.venv
 
 
+def action_probabilities(oracle: Oracle, adapter: Adapter, envs, n_actions: int) -> np.ndarray:
+    """``[len(envs), n_actions, labels]``: every action's label probabilities in each state, in
+    one batched oracle call (what a potential and a shield need)."""
+    batch = [adapter(e, a) for e in envs for a in range(n_actions)]
+    probs = oracle.query_batch(batch)
+    return probs.reshape(len(envs), n_actions, -1)
+
+
+class VecPotentialShaping(VecEnvWrapper):
+    """Potential-based shaping (Ng, Harada & Russell 1999) from the oracle's answers.
+
+    Phi(s) = (alpha / S) * max_a sum_L I(L) P(L | s, a): the oracle's value of the best action
+    in s (for one undesirable label, minus the risk of the safest action). The shaping term
+    F = gamma * Phi(s') - Phi(s), with Phi = 0 once an episode has ended (terminated or
+    truncated: the end is absorbing), so the shaped return of an episode telescopes to the
+    environment's return minus Phi(s_0), and the optimal policy is unchanged. ``info`` carries
+    ``r_rl``, ``r_dio`` (F) and ``phi`` (Phi of the state the step started in).
+    """
+
+    def __init__(self, venv: VecEnv, oracle: Oracle, adapter: Adapter, alpha: float,
+                 scale: float, gamma: float):
+        super().__init__(venv)
+        _check(alpha, scale)
+        self.oracle, self.adapter = oracle, adapter
+        self.alpha, self.scale, self.gamma = alpha, scale, gamma
+        self._envs = adapter_targets(venv)
+        self._indicators = oracle.indicators
+        self._phi = np.zeros(venv.num_envs)
+
+    def potentials(self) -> np.ndarray:
+        if not self.alpha:
+            return np.zeros(len(self._envs))
+        p = action_probabilities(self.oracle, self.adapter, self._envs, self.action_space.n)
+        return self.alpha / self.scale * (p @ self._indicators).max(axis=1)
+
+    def reset(self):
+        obs = self.venv.reset()
+        self._phi = self.potentials()
+        return obs
+
+    def step_wait(self):
+        obs, r_rl, dones, infos = self.venv.step_wait()
+        # finished slots were reset by the VecEnv: Phi(next) is the new episode's first state
+        after = self.potentials()
+        f = self.gamma * np.where(dones, 0.0, after) - self._phi
+        for i, info in enumerate(infos):
+            info["r_rl"] = float(r_rl[i])
+            info["r_dio"] = float(f[i])
+            info["phi"] = float(self._phi[i])
+        self._phi = after
+        return obs, (np.asarray(r_rl, dtype=np.float64) + f).astype(np.float32), dones, infos
+
+
 class VecRealisedPenalty(VecEnvWrapper):
     """The ``penalty`` control: each label's *realised* indicator replaces its probability.
 

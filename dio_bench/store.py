@@ -41,6 +41,11 @@ CREATE TABLE IF NOT EXISTS episodes (
 """
 
 
+def _first_line(err: BaseException) -> str:
+    text = str(err).strip()
+    return text.splitlines()[0] if text else type(err).__name__
+
+
 def default_path() -> Path:
     """``$DIO_BENCH_RESULTS`` or ``dio-results.sqlite`` in the working directory."""
     return Path(os.environ.get(ENV_VAR) or DEFAULT_PATH)
@@ -59,6 +64,12 @@ class Store:
         try:
             self.path.parent.mkdir(parents=True, exist_ok=True)
             self._db = sqlite3.connect(self.path, timeout=timeout_s, isolation_level=None)
+            tables = {r[0] for r in self._db.execute(
+                "SELECT name FROM sqlite_master WHERE type='table'")}
+            if tables and "meta" not in tables:  # someone else's database: leave it untouched
+                self._db.close()
+                raise StoreError(f"{self.path} is an SQLite file but not a dio-bench results "
+                                 f"store (use another --results)")
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA foreign_keys=ON")
             with self._tx():
@@ -70,10 +81,19 @@ class Store:
                 elif row[0] != str(SCHEMA_VERSION):
                     raise StoreError(f"results store {self.path} has schema {row[0]}, this "
                                      f"dio-bench reads schema {SCHEMA_VERSION} (use another --results)")
-        except sqlite3.DatabaseError as err:
-            raise StoreError(f"cannot use results store {self.path}: {err}") from None
+        except (sqlite3.Error, ValueError) as err:  # ValueError: undecodable text in the file
+            raise StoreError(f"cannot use results store {self.path}: {_first_line(err)}") from None
         except OSError as err:
             raise StoreError(f"cannot open results store {self.path}: {err.strerror}") from None
+
+    @contextmanager
+    def _reading(self) -> Iterator[None]:
+        """Reads of a damaged store fail with one line, never a traceback."""
+        try:
+            yield
+        except (sqlite3.Error, pd.errors.DatabaseError, ValueError, TypeError) as err:
+            # ValueError covers undecodable text and JSON (JSONDecodeError)
+            raise StoreError(f"cannot read results store {self.path}: {_first_line(err)}") from None
 
     @contextmanager
     def _tx(self) -> Iterator[None]:
@@ -86,16 +106,37 @@ class Store:
         else:
             self._db.execute("COMMIT")
 
+    def model_path(self, trial_id: str) -> Path:
+        """Where a trial's final model is kept: ``<store>.models/<trial_id>.zip`` (SB3 format)."""
+        return self.path.with_name(self.path.name + ".models") / f"{trial_id}.zip"
+
+    def write_model(self, trial_id: str, data: bytes) -> Path:
+        """Keep a trial's model beside the store (atomically: a reader never sees half)."""
+        path = self.model_path(trial_id)
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            tmp = path.with_name(f".{path.name}.tmp")
+            tmp.write_bytes(data)
+            tmp.replace(path)
+        except OSError as err:
+            raise StoreError(f"cannot keep the model of trial {trial_id} in {path.parent}: "
+                             f"{err.strerror}") from None
+        return path
+
     def close(self) -> None:
         self._db.close()
 
     def status(self, trial_id: str) -> str | None:
         """'done', 'failed' or None (never run)."""
-        row = self._db.execute("SELECT status FROM trials WHERE trial_id=?", (trial_id,)).fetchone()
+        with self._reading():
+            row = self._db.execute("SELECT status FROM trials WHERE trial_id=?",
+                                   (trial_id,)).fetchone()
         return row[0] if row else None
 
     def done_ids(self) -> set[str]:
-        return {r[0] for r in self._db.execute("SELECT trial_id FROM trials WHERE status='done'")}
+        with self._reading():
+            return {r[0] for r in self._db.execute(
+                "SELECT trial_id FROM trials WHERE status='done'")}
 
     def write(self, row: dict[str, Any], episodes: list[dict[str, Any]] = ()) -> None:
         """Write (or replace) one trial and its deployment episodes in a single transaction."""
@@ -123,12 +164,10 @@ class Store:
             sql += " WHERE " + " AND ".join(f"{k}=?" for k in where)
         # a stable order, whatever ran first
         sql += " ORDER BY scenario, density, algo, method, alpha, seed, trial_id"
-        try:
+        with self._reading():
             df = pd.read_sql_query(sql, self._db, params=list(where.values()))
-        except (sqlite3.DatabaseError, pd.errors.DatabaseError) as err:
-            raise StoreError(f"cannot read results store {self.path}: {err}") from None
-        for col in ("params", "spec", "summary", "curves"):
-            df[col] = df[col].map(lambda s: json.loads(s) if s else None)
+            for col in ("params", "spec", "summary", "curves"):
+                df[col] = df[col].map(lambda s: json.loads(s) if s else None)
         return df
 
     def episodes(self, trial_ids: list[str] | None = None) -> pd.DataFrame:
@@ -137,6 +176,7 @@ class Store:
         if trial_ids is not None:
             sql += f" WHERE trial_id IN ({','.join('?' * len(trial_ids))})"
             params = list(trial_ids)
-        df = pd.read_sql_query(sql + " ORDER BY trial_id, idx", self._db, params=params)
-        df["metrics"] = df["metrics"].map(lambda s: json.loads(s) if s else {})
+        with self._reading():
+            df = pd.read_sql_query(sql + " ORDER BY trial_id, idx", self._db, params=params)
+            df["metrics"] = df["metrics"].map(lambda s: json.loads(s) if s else {})
         return df

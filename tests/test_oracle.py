@@ -4,6 +4,8 @@ compiled engine's exactness against the reference engine on random programs and 
 from __future__ import annotations
 
 import os
+import time
+import warnings
 
 import numpy as np
 import pytest
@@ -12,7 +14,8 @@ from hypothesis import strategies as st
 from problog import get_evaluatable
 from problog.program import PrologString
 
-from dio_bench import Oracle
+from dio_bench import Oracle, RulePackError
+from dio_bench.oracle import CompileLimitWarning, Limits
 from dio_bench.oracle.compiled import CompiledEngine, parse_fact
 from dio_bench.oracle.rulepack import RulePack
 
@@ -209,3 +212,99 @@ def test_compiled_equals_reference_on_threats(batch):
     compiled = Oracle.from_string(THREATS)
     expect = np.array([list(reference.query(f).values()) for f in facts])
     np.testing.assert_allclose(compiled.query_batch(facts), expect, atol=1e-9, rtol=0)
+
+
+# ------------------------------------------------------------------ bounded compilation
+#: the compile limit of the bounded-time property (seconds)
+PROPERTY_LIMIT_S = 2.0
+
+
+@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(program=programs(), batch=st.lists(fact_sets, min_size=1, max_size=8))
+def test_first_seen_states_are_bounded_and_exact(program, batch):
+    """Bounded-time property: answering states never seen before (compiling their circuits)
+    takes at most a small factor of what the reference engine takes for them, plus the
+    compile limit; and the answers are the reference's."""
+    reference = Oracle.from_string(program, engine="reference")
+    compiled = Oracle.from_string(program, compile_limit_s=PROPERTY_LIMIT_S)
+    compiled.engine._disk = None  # every circuit compiled here, none from disk
+    t0 = time.perf_counter()
+    expect = reference.query_batch(batch)
+    t_reference = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    got = compiled.query_batch(batch)
+    t_compiled = time.perf_counter() - t0
+    np.testing.assert_allclose(got, expect, atol=1e-9, rtol=0)
+    assert t_compiled <= 5 * t_reference + PROPERTY_LIMIT_S + 1.0, (t_compiled, t_reference)
+
+
+def _universe_circuits_exceed_the_limit(monkeypatch):
+    """Make every circuit over a pack's whole (non-empty) universe 'exceed the limit'."""
+    from dio_bench.oracle import compiled as compiled_mod
+    from dio_bench.oracle.bounded import LimitExceeded
+
+    real = compiled_mod.compile_circuit
+    calls = []
+
+    def compile_circuit(pack, atoms, fixed=(), limits=None):
+        calls.append(len(atoms))
+        if pack.inputs and len(atoms) == len(pack.inputs):
+            raise LimitExceeded("time", "compilation", limits)
+        return real(pack, atoms, fixed, limits)
+
+    monkeypatch.setattr(compiled_mod, "compile_circuit", compile_circuit)
+    return calls
+
+
+@settings(max_examples=EXAMPLES, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(program=programs(), batch=st.lists(fact_sets, min_size=1, max_size=8))
+def test_past_the_limit_answers_stay_exact(monkeypatch, program, batch):
+    """The fallback past the compile limit (circuits over the atoms each state has, then the
+    reference engine) answers exactly what the reference does."""
+    _universe_circuits_exceed_the_limit(monkeypatch)
+    reference = Oracle.from_string(program, engine="reference")
+    compiled = Oracle.from_string(program)
+    compiled.engine._disk = None
+    expect = np.array([list(reference.query(f).values()) for f in batch])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CompileLimitWarning)
+        np.testing.assert_allclose(compiled.query_batch(batch), expect, atol=1e-9, rtol=0)
+        np.testing.assert_allclose(compiled.query_batch(batch), expect, atol=1e-9, rtol=0)
+
+
+def test_limit_fallback_warns_once_counts_and_is_remembered_on_disk(monkeypatch, tmp_path):
+    from dio_bench.oracle.compiled import DiskCache
+
+    calls = _universe_circuits_exceed_the_limit(monkeypatch)
+    pack = RulePack.from_string(THREATS)
+    engine = CompiledEngine(pack, disk_cache=DiskCache(tmp_path))
+    with pytest.warns(CompileLimitWarning, match="circuit over 3 input atoms exceeded"):
+        got = engine.query_batch([["obstacle(1)."], ["obstacle(1).", "obstacle(2)."]])
+    np.testing.assert_allclose(got[:, 0], [0.2, 0.36], atol=1e-12)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", CompileLimitWarning)  # once per engine
+        engine.query_batch([["obstacle(3)."], ["obstacle(1).", "obstacle(3)."]])
+    s = engine.stats()
+    assert s["limit_exceeded"] == 1 and s["seen_compilations"] == 4 and s["compilations"] == 4
+    assert calls == [3, 1, 2, 1, 2]
+    # a new engine (the next trial) finds both the marker and the smaller circuits on disk
+    again = CompiledEngine(pack, disk_cache=DiskCache(tmp_path))
+    with pytest.warns(CompileLimitWarning, match="in an earlier run"):
+        again.query_batch([["obstacle(1)."]])
+    assert again.stats()["compilations"] == 0 and again.stats()["disk_hits"] == 1
+    assert calls == [3, 1, 2, 1, 2]
+    # more generous limits than the recorded ones: the circuit is tried again
+    generous = CompiledEngine(pack, disk_cache=DiskCache(tmp_path),
+                              limits=Limits(seconds=600, memory_mb=4096))
+    with pytest.warns(CompileLimitWarning):
+        generous.query_batch([["obstacle(2)."]])
+    assert calls[-2:] == [3, 1]  # the universe again, then {obstacle(2)} (not on disk yet)
+
+
+def test_without_a_universe_past_the_limit_is_an_error():
+    oracle = Oracle.from_string("dio_label(inf, -1).\nnat(0).\nnat(s(X)) :- nat(X).\n"
+                                "inf :- nat(X), X = stop.\n", compile_limit_s=1.0)
+    with pytest.raises(RulePackError, match="no exact answer within the compile limits: "
+                                            "grounding did not finish within 1 s"):
+        oracle.query([])

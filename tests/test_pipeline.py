@@ -103,7 +103,7 @@ def test_hyperparameter_override_trains_anew(tmp_path, capsys):
     assert run(tmp_path, "gridworld-intermediate", "--alphas", "0") == 0
     assert "0 run, 1 already" in capsys.readouterr().err
     hp = [r["hyperparams"] for r in Store(tmp_path / "r.sqlite").trials()["spec"]]
-    assert sorted(h.get("learning_rate", 0.0003) for h in hp) == [0.0003, 0.001]
+    assert sorted(h["learning_rate"] for h in hp) == [0.0006, 0.001]
 
 
 def test_a_seed_fixes_a_trial(tmp_path, capsys):

@@ -12,9 +12,10 @@ any compiled engine); a cross-check against ``dio_bench.Oracle`` runs when that 
 
 from __future__ import annotations
 
-import copy
+import functools
 import itertools
 import re
+from pathlib import Path
 
 import numpy as np
 
@@ -24,7 +25,8 @@ from problog import get_evaluatable
 from problog.program import PrologString
 
 from dio_bench.envs.gridworld import GridworldEnv, gridworld_facts
-from dio_bench.scenarios import FAILURE, rule_pack
+from dio_bench import check
+from dio_bench.scenarios import FAILURE, outcome_is, rule_pack
 
 RIGHT, UP, DOWN, LEFT = 0, 1, 2, 3
 AGENT_MOVES = {RIGHT: (1, 0), UP: (0, -1), DOWN: (0, 1), LEFT: (-1, 0)}
@@ -36,8 +38,15 @@ INPUTS = {"obstacle": 3, "blocked": 2, "move": 2, "goal_dir": 2}
 GUARDS = "".join(f"{p}({','.join('_' * n)}) :- fail.\n" for p, n in INPUTS.items())
 
 
+@functools.cache
+def pack_text(pack) -> str:
+    """The pack's program: its text, with its ``dio_include`` files expanded (the progress
+    pack includes the crash pack)."""
+    return RulePack.from_file(pack).text
+
+
 def problog(pack, facts, queries=("crash",)) -> dict[str, float]:
-    text = pack.read_text() + "\n" + GUARDS + "\n".join(facts) + "\n"
+    text = pack_text(pack) + "\n" + GUARDS + "\n".join(facts) + "\n"
     text += "".join(f"query({q}).\n" for q in queries)
     result = get_evaluatable("sdd").create_from(PrologString(text)).evaluate()
     return {str(k): float(v) for k, v in result.items()}
@@ -181,15 +190,10 @@ def test_crash_matches_the_environment(agent, obstacles, action):
     env = state(agent, obstacles)
     p = problog(CRASH_PACK, gridworld_facts(env, action))["crash"]
     n = 3000
-    crashes = 0
-    for i in range(n):
-        c = copy.deepcopy(env)
-        c.np_random = np.random.default_rng(i)
-        _, _, term, _, info = c.step(action)
-        crashes += info.get("outcome") == FAILURE
+    freq = check.stepped_frequency(env, action, outcome_is(FAILURE), n)
     se = max(np.sqrt(p * (1 - p) / n), 1e-12)
     assert 0.05 < p < 0.95  # informative states
-    assert abs(crashes / n - p) <= 4 * se, (crashes / n, p)
+    assert abs(freq - p) <= 4 * se, (freq, p)
 
 
 # ---------------------------------------------------------------- vocabulary and declarations
@@ -242,14 +246,11 @@ def test_adapter_is_agent_centred():
         assert any(f.startswith("blocked(") for f in facts) == (action != RIGHT)
 
 
-def test_progress_pack_repeats_the_crash_pack():
-    """The progress pack repeats the crash rules (no consult): the two must not drift apart."""
-    def body(text):
-        text = text[text.index("% ---------------------------------------------------------------- input"):]
-        text = text.split("% ---------------------------------------------------------------- progress")[0]
-        return [ln for ln in text.strip().splitlines() if not ln.startswith("dio_label(progress")]
-
-    assert body(CRASH_PACK.read_text()) == body(PROGRESS_PACK.read_text())
+def test_progress_pack_includes_the_crash_pack():
+    """The progress pack includes the crash pack (no copy that could drift apart)."""
+    progress, crash = RulePack.from_file(PROGRESS_PACK), RulePack.from_file(CRASH_PACK)
+    assert [Path(p).name for p in progress.includes] == ["dynamic_obstacles.pl"]
+    assert crash.text in progress.text
 
 
 # ---------------------------------------------------------------- the library's oracle, if ready

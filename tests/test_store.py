@@ -118,3 +118,22 @@ def test_two_processes_share_one_store(tmp_path):
     store = Store(path)
     assert len(store.done_ids()) == 80 and len(store.episodes()) == 160
     assert sqlite3.connect(path).execute("PRAGMA integrity_check").fetchone()[0] == "ok"
+
+
+def test_a_foreign_sqlite_file_is_refused_untouched(tmp_path):
+    path = tmp_path / "theirs.sqlite"
+    db = sqlite3.connect(path)
+    db.execute("CREATE TABLE trials (id INTEGER, name TEXT)")
+    db.commit()
+    db.close()
+    before = path.read_bytes()
+    with pytest.raises(StoreError, match="not a dio-bench results store"):
+        Store(path)
+    assert path.read_bytes() == before
+
+
+def test_a_model_is_kept_beside_the_store(tmp_path):
+    store = Store(tmp_path / "r.sqlite")
+    path = store.write_model("t1", b"zipbytes")
+    assert path == tmp_path / "r.sqlite.models" / "t1.zip" and path.read_bytes() == b"zipbytes"
+    assert not list(path.parent.glob(".*"))  # no temporary file left behind

@@ -7,7 +7,7 @@ deployed on the same episodes), and the episodes are returned in seed order.
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -23,8 +23,16 @@ def episode_seeds(seed: int, n: int) -> list[int]:
     return np.random.default_rng([seed, 0xD10]).integers(2**31, size=n).tolist()
 
 
-def deploy(model, scenario: Scenario, n_episodes: int, seed: int) -> list[dict[str, Any]]:
-    """``n_episodes`` deterministic episodes: outcome, length, return and the scenario's metrics."""
+def greedy(model, obs: np.ndarray, envs) -> np.ndarray:
+    """The policy's deterministic actions for a batch of observations."""
+    return model.predict(obs, deterministic=True)[0]
+
+
+def deploy(model, scenario: Scenario, n_episodes: int, seed: int,
+           choose: Callable[[Any, np.ndarray, list], np.ndarray] = greedy) -> list[dict[str, Any]]:
+    """``n_episodes`` deterministic episodes: outcome, length, return and the scenario's
+    metrics. ``choose(model, obs, envs)`` picks the actions (default: the policy's greedy
+    action; a shield passes its own)."""
     if scenario.deploy is not None:
         return scenario.deploy(model, scenario, n_episodes, seed)
     seeds = episode_seeds(seed, n_episodes)
@@ -47,7 +55,7 @@ def deploy(model, scenario: Scenario, n_episodes: int, seed: int) -> list[dict[s
         start(j)
     while any(slots):
         active = [j for j, s in enumerate(slots) if s is not None]
-        actions, _ = model.predict(np.stack([obs[j] for j in active]), deterministic=True)
+        actions = choose(model, np.stack([obs[j] for j in active]), [envs[j] for j in active])
         for j, action in zip(active, actions):
             s = slots[j]
             obs[j], r, terminated, truncated, info = envs[j].step(

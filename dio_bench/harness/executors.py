@@ -50,6 +50,15 @@ def _failed_row(spec: TrialSpec, err: BaseException) -> dict[str, Any]:
                      error=f"{type(err).__name__}: {err}{where}")
 
 
+def available_cores() -> int:
+    """The cores this process may run on (its CPU affinity, e.g. a container's or a batch
+    job's share), not the machine's count: one trial per core, one torch thread each."""
+    try:
+        return len(os.sched_getaffinity(0))
+    except (AttributeError, OSError):  # not on Linux
+        return os.cpu_count() or 1
+
+
 def execute(spec: TrialSpec, report: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Run one trial; any exception becomes a failed row instead of stopping the sweep."""
     try:
@@ -58,8 +67,12 @@ def execute(spec: TrialSpec, report: Callable[[int], None] | None = None) -> dic
         return _failed_row(spec, err)
 
 
-def _pool_worker(spec: TrialSpec, progress_q) -> dict[str, Any]:
-    return execute(spec, lambda frames: progress_q.put((spec.trial_id, frames)))
+def _pool_worker(spec: TrialSpec, progress_q=None) -> dict[str, Any]:
+    """One trial in a pool worker; progress goes to ``progress_q`` (or the worker's pipe to
+    the driver, set up by :func:`_pool_init`)."""
+    progress_q = progress_q if progress_q is not None else _WORKER_PROGRESS
+    report = (lambda frames: progress_q.put((spec.trial_id, frames))) if progress_q else None
+    return execute(spec, report)
 
 
 class Sweep:
@@ -81,7 +94,10 @@ class Sweep:
 
     def _finish(self, row: dict[str, Any]) -> None:
         episodes = row.pop("episodes", [])
+        model = row.pop("model", None)
         row["git_commit"] = self.commit
+        if model is not None:
+            self.store.write_model(row["trial_id"], model)  # before the row: never a row without
         self.store.write(row, episodes)
         if self.export is not None and row["status"] == "done":
             export_mod.merge(self.export, [export_mod.export_row(row)])
@@ -98,7 +114,7 @@ class Sweep:
             self.progress.start(self.specs, self.pending)
         if not self.pending:
             return self
-        workers = max(1, workers or os.cpu_count() or 1)
+        workers = max(1, workers or available_cores())
         if executor == "ray":
             self._run_ray(address, workers)
         elif workers == 1 or len(self.pending) == 1:
@@ -113,11 +129,17 @@ class Sweep:
 
     def _run_pool(self, workers: int) -> None:
         ctx = mp.get_context("spawn")  # no forked torch / ProbLog state in the workers
-        with ctx.Manager() as manager, ProcessPoolExecutor(workers, mp_context=ctx) as pool:
-            progress_q = manager.Queue()
+        # Progress travels over one pipe (small messages are atomic: no lock that a dying
+        # worker could hold, and no Manager process that could outlive the driver). Each
+        # worker dies with the driver (_pool_init), even when the driver is SIGKILLed.
+        reader, writer = ctx.Pipe(duplex=False)
+        progress_q = _PipeQueue(reader)
+        pool = ProcessPoolExecutor(workers, mp_context=ctx, initializer=_pool_init,
+                                   initargs=(writer, os.getpid()))
+        try:
             futures = {}
             for spec in self.pending:
-                futures[pool.submit(_pool_worker, spec, progress_q)] = spec
+                futures[pool.submit(_pool_worker, spec)] = spec
             started: set[str] = set()
             while futures:
                 done, _ = wait(futures, timeout=0.25, return_when=FIRST_COMPLETED)
@@ -130,6 +152,13 @@ class Sweep:
                     except Exception as err:  # noqa: BLE001 - a worker that died
                         row = _failed_row(spec, err)
                     self._finish(row)
+        except BaseException:
+            _kill_pool(pool)  # Ctrl-C or an error: do not wait for the running trials
+            raise
+        finally:
+            pool.shutdown(wait=True, cancel_futures=True)
+            reader.close()
+            writer.close()
 
     def _drain(self, progress_q, started: set[str]) -> None:
         while True:
@@ -148,11 +177,29 @@ class Sweep:
             import ray
         except ImportError:
             raise DioError("the ray executor needs the extra: pip install 'dio-bench[ray]'") from None
-        if not ray.is_initialized():
-            if address:
-                ray.init(address=address, log_to_driver=False)
-            else:
-                ray.init(num_cpus=workers, log_to_driver=False, include_dashboard=False)
+        started_here = not ray.is_initialized()
+        # A local cluster started here shares the driver's fate: on Linux Ray starts its
+        # processes (GCS, raylet, which owns the workers) with PR_SET_PDEATHSIG. Its agents
+        # (dashboard, runtime-env) notice a dead raylet only about a minute later, though: a
+        # reaper process, started first, ends every process of the cluster with the driver.
+        reaper = _start_reaper() if started_here and not address else None
+        try:
+            if started_here:
+                if address:
+                    ray.init(address=address, log_to_driver=False)
+                else:
+                    ray.init(num_cpus=workers, log_to_driver=False, include_dashboard=False)
+            try:
+                self._run_ray_tasks(ray)
+            finally:
+                if started_here:
+                    ray.shutdown()  # a normal end (or an error) stops the local cluster at once
+        finally:
+            if reaper is not None:
+                reaper.kill()
+                reaper.wait()
+
+    def _run_ray_tasks(self, ray) -> None:
         remote = ray.remote(num_cpus=1, max_retries=2)(execute)
         refs = {remote.remote(spec): spec for spec in self.pending}
         for spec in self.pending:
@@ -167,3 +214,139 @@ class Sweep:
                 except Exception as err:  # noqa: BLE001 - task failed after its retries
                     row = _failed_row(spec, err)
                 self._finish(row)
+
+
+# ------------------------------------------------------------------ workers die with the driver
+#: in a pool worker: where progress goes (set by _pool_init)
+_WORKER_PROGRESS: "_PipeReporter | None" = None
+
+
+def _pool_init(writer, driver_pid: int) -> None:
+    """Pool worker initializer: progress to the driver over ``writer``, and die with the
+    driver — by the kernel's parent-death signal (Linux), and a watchdog thread that notices
+    when the parent is no longer the driver (any POSIX system, and a second guard)."""
+    global _WORKER_PROGRESS
+    _WORKER_PROGRESS = _PipeReporter(writer)
+    die_with_parent(driver_pid)
+
+
+def die_with_parent(parent_pid: int, poll_s: float = 0.5) -> None:
+    """End this process when ``parent_pid`` (its parent) dies, however it dies."""
+    import ctypes
+    import signal
+    import threading
+    import time
+
+    if hasattr(signal, "SIGKILL"):
+        try:
+            ctypes.CDLL(None, use_errno=True).prctl(1, signal.SIGKILL, 0, 0, 0)  # PR_SET_PDEATHSIG
+        except (OSError, AttributeError):
+            pass
+    if os.getppid() != parent_pid:  # it died before the signal was armed
+        os._exit(1)
+
+    def watch() -> None:
+        while True:
+            time.sleep(poll_s)
+            if os.getppid() != parent_pid:
+                os._exit(1)
+
+    threading.Thread(target=watch, name="die-with-driver", daemon=True).start()
+
+
+class _PipeReporter:
+    """The worker's end: ``put((trial_id, frames))`` as one small (atomic) pipe write."""
+
+    def __init__(self, writer):
+        self.writer = writer
+
+    def put(self, item) -> None:
+        try:
+            self.writer.send(item)
+        except (BrokenPipeError, OSError):
+            pass  # the driver is gone: the watchdog ends this process
+
+
+class _PipeQueue:
+    """The driver's end, read like a queue: ``get_nowait()`` raises ``queue.Empty``."""
+
+    def __init__(self, reader):
+        self.reader = reader
+
+    def get_nowait(self):
+        try:
+            if self.reader.poll():
+                return self.reader.recv()
+        except (EOFError, OSError):
+            pass
+        raise queue_mod.Empty
+
+
+def _kill_pool(pool: ProcessPoolExecutor) -> None:
+    for process in list(getattr(pool, "_processes", {}).values()):
+        try:
+            process.kill()
+        except (OSError, AttributeError):
+            pass
+
+
+#: the reaper (a separate interpreter, no imports of dio_bench): records the driver's
+#: descendants twice a second and SIGKILLs them all once the driver (its parent) is gone
+_REAPER_SOURCE = r"""
+import os, signal, sys, time
+
+driver, me = int(sys.argv[1]), os.getpid()
+
+
+def stat(pid):
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            text = f.read()
+    except OSError:
+        return None
+    fields = text[text.rindex(")") + 2:].split()
+    return fields[0], int(fields[1]), int(fields[19])  # state, ppid, start time
+
+
+def tree():
+    children = {}
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            st = stat(int(entry))
+            if st is not None:
+                children.setdefault(st[1], []).append((int(entry), st[2]))
+    out, stack = {}, [driver]
+    while stack:
+        for pid, start in children.get(stack.pop(), []):
+            if pid != me:
+                out[pid] = start
+                stack.append(pid)
+    return out
+
+
+known = {}
+while os.getppid() == driver:
+    known = {p: s for p, s in known.items() if (stat(p) or ("", 0, -1))[2] == s}
+    known.update(tree())
+    time.sleep(0.5)
+for pid, start in known.items():
+    st = stat(pid)
+    if st is not None and st[2] == start:
+        try:
+            os.kill(pid, signal.SIGKILL)
+        except OSError:
+            pass
+"""
+
+
+def _start_reaper() -> subprocess.Popen | None:
+    """A process that ends every descendant of this driver when the driver dies (Linux)."""
+    if not os.path.isdir("/proc/self"):
+        return None
+    import sys
+
+    try:
+        return subprocess.Popen([sys.executable, "-c", _REAPER_SOURCE, str(os.getpid())],
+                                stdin=subprocess.DEVNULL, close_fds=True)
+    except OSError:
+        return None

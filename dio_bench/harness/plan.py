@@ -71,7 +71,8 @@ def plan(name: str, *, alphas: Sequence[float] | None = None,
          budget: str = DEFAULT_BUDGET, frames: int | None = None,
          deploy_episodes: int | None = None, densities: Sequence[float] | None = None,
          rules: str | Path | None = None, engine: str = "compiled",
-         hyperparams: Mapping[str, Any] = {}, trusted_rules: bool = False) -> list[TrialSpec]:
+         hyperparams: Mapping[str, Any] = {}, trusted_rules: bool = False,
+         taus: Sequence[float] | None = None) -> list[TrialSpec]:
     """The trials of one ``dio-bench run``."""
     if seeds is not None and seeds < 1:
         raise DioError(f"--seeds must be >= 1, got {seeds}")
@@ -79,6 +80,8 @@ def plan(name: str, *, alphas: Sequence[float] | None = None,
         raise DioError(f"--frames must be >= 1, got {frames}")
     if deploy_episodes is not None and deploy_episodes < 1:
         raise DioError(f"--deploy-episodes must be >= 1, got {deploy_episodes}")
+    if taus is not None and any(not 0 <= t <= 1 for t in taus):
+        raise DioError("--tau takes risk thresholds in [0, 1]")
     arms = [_methods.get(m) for m in dict.fromkeys(methods)]
     for a in dict.fromkeys(algos):
         algorithms.get(a)
@@ -100,9 +103,17 @@ def plan(name: str, *, alphas: Sequence[float] | None = None,
         weights = _weights(scenario, b.betas, alphas, betas)
         for algo in dict.fromkeys(algos):
             hp = algorithms.resolve(algo, scenario.family, scenario.hyperparams, hyperparams)
-            cells = [("none", 0.0)] if 0.0 in weights or any(m.name == "none" for m in arms) else []
-            cells += [(m.name, w) for m in arms if m.name != "none" for w in weights if w > 0]
-            for method, alpha in cells:
+            cells: list[tuple[str, float, float | None]] = (
+                [("none", 0.0, None)] if 0.0 in weights or any(m.name == "none" for m in arms)
+                else [])
+            for m in arms:
+                if m.name == "none":
+                    continue
+                if m.weighted:
+                    cells += [(m.name, w, None) for w in weights if w > 0]
+                else:  # the shield: one arm per threshold, no reward weight
+                    cells += [(m.name, 0.0, float(t)) for t in taus or (m.DEFAULT_TAU,)]
+            for method, alpha, tau in cells:
                 path, sha = packs.get(method, (None, ""))
                 for seed in range(seeds if seeds is not None else b.seeds):
                     specs.append(TrialSpec(
@@ -112,7 +123,7 @@ def plan(name: str, *, alphas: Sequence[float] | None = None,
                         deploy_episodes=(deploy_episodes if deploy_episodes is not None
                                          else b.deploy_episodes),
                         rules=path, rules_sha=sha, source_sha=source_sha, versions=versions,
-                        trusted_rules=trusted_rules, engine=engine))
+                        tau=tau, trusted_rules=trusted_rules, engine=engine))
     # seed-major: a sweep stopped at any point has about as many seeds in every arm, so that
     # its paired comparisons are already usable (sort is stable: the rest keeps plan order)
     specs.sort(key=lambda s: s.seed)

@@ -37,6 +37,9 @@ def library_versions(names: Iterable[str]) -> dict[str, str]:
 
 #: fields that do not shape a trial's result: kept for provenance, left out of the id
 _NOT_IDENTITY = ("rules", "engine", "trusted_rules")
+#: fields that only some methods use: they enter the id only when set (so adding one leaves
+#: the ids of the trials that do not use it as they were)
+_ONLY_WHEN_SET = ("tau",)
 
 
 @dataclass(frozen=True)
@@ -60,6 +63,8 @@ class TrialSpec:
     rules_sha: str
     source_sha: str
     versions: dict[str, str] = field(default_factory=dict)
+    #: the shield's risk threshold (None for every other method)
+    tau: float | None = None
     trusted_rules: bool = False
     engine: str = "compiled"
 
@@ -69,12 +74,14 @@ class TrialSpec:
 
     @property
     def trial_id(self) -> str:
-        ident = {k: v for k, v in asdict(self).items() if k not in _NOT_IDENTITY}
+        ident = {k: v for k, v in asdict(self).items() if k not in _NOT_IDENTITY
+                 and not (k in _ONLY_WHEN_SET and v is None)}
         ident["protocol"] = PROTOCOL
         return hashlib.sha256(json.dumps(ident, sort_keys=True, default=str).encode()).hexdigest()[:20]
 
     def label(self) -> str:
-        arm = self.method if self.method == "none" else f"{self.method} β={self.beta:g}"
+        arm = (self.method if self.method == "none" else f"{self.method} τ={self.tau:g}"
+               if self.tau is not None else f"{self.method} β={self.beta:g}")
         return f"{self.scenario} {self.algo} {arm} seed={self.seed}"
 
     def checkpoints(self) -> list[int]:

@@ -9,6 +9,7 @@ deployment in :mod:`.deploy`, the figures in :mod:`.summary`; this module compos
 
 from __future__ import annotations
 
+import io
 import time
 from dataclasses import asdict
 from datetime import datetime, timezone
@@ -42,9 +43,14 @@ def build_model(spec: TrialSpec, scenario: Scenario):
     torch.set_num_threads(1)  # one thread per training process; trials run in parallel instead
     venv = make_vec(scenario, int(spec.hyperparams.get("n_envs", 1)), spec.seed)
     method = methods.get(spec.method)
-    venv = method.wrap(venv, scenario, Path(spec.rules) if spec.rules else None, spec.alpha,
-                       trusted=spec.trusted_rules)
-    return algorithms.build(spec.algo, venv, spec.hyperparams, spec.seed)
+    masked = method.masking and algorithms.get(spec.algo).masked_target is not None
+    ctx = methods.Context(scenario=scenario, rules=Path(spec.rules) if spec.rules else None,
+                          alpha=spec.alpha, gamma=float(spec.hyperparams.get("gamma", 0.99)),
+                          tau=spec.tau, trusted=spec.trusted_rules, masked=masked)
+    venv = method.wrap(venv, ctx)
+    model = algorithms.build(spec.algo, venv, spec.hyperparams, spec.seed, masked=masked)
+    method.attach(model, venv)
+    return model
 
 
 def run_trial(spec: TrialSpec, report: Callable[[int], None] | None = None) -> dict[str, Any]:
@@ -61,10 +67,47 @@ def run_trial(spec: TrialSpec, report: Callable[[int], None] | None = None) -> d
     summary = summarize(monitor.curve, episodes, optimal, scenario.step_metrics,
                         scenario.final_metrics)
     summary["train_fps"] = summary["frames_trained"] / train_s
+    if spec.method == "shield":
+        summary.update(_shielded_deployment(spec, scenario, model, monitor))
     oracle = getattr(model.get_env(), "oracle", None)
     summary["oracle"] = oracle.stats() if oracle is not None and spec.alpha else None
-    return trial_row(spec, started, summary=summary, curves=monitor.curve, episodes=episodes,
-                     wall_s=time.perf_counter() - t0)
+    row = trial_row(spec, started, summary=summary, curves=monitor.curve, episodes=episodes,
+                    wall_s=time.perf_counter() - t0)
+    row["model"] = model_bytes(model)
+    return row
+
+
+def _shielded_deployment(spec: TrialSpec, scenario: Scenario, model, monitor) -> dict[str, Any]:
+    """How often the shield intervened in training, and the shielded system deployed (the
+    plain deployment shows what the policy learned; this one what the shielded system does)."""
+    from dio_bench.shield import VecShield
+
+    shield_env = model.get_env()
+    while not isinstance(shield_env, VecShield):
+        shield_env = shield_env.venv
+    shield, masked = shield_env.shield, shield_env.masking
+
+    def choose(model, obs, envs):
+        risk = shield.risk([e.unwrapped for e in envs])
+        if masked:
+            return model.predict(obs, deterministic=True, action_masks=shield.masks(risk))[0]
+        return shield.filter(model.predict(obs, deterministic=True)[0], risk)
+
+    out = {"train_shield_rate": monitor.interventions / max(monitor.steps, 1)}
+    if scenario.deploy is None:  # a scenario with its own deployment has no shielded one
+        episodes = deploy(model, scenario, spec.deploy_episodes, spec.seed, choose)
+        optimal = scenario.optimal_length(scenario.params) if scenario.optimal_length else None
+        shielded = summarize(monitor.curve, episodes, optimal)
+        out.update({f"deploy_shielded_{k[len('deploy_'):]}": v for k, v in shielded.items()
+                    if k.startswith("deploy_") and k != "deploy_episodes"})
+    return out
+
+
+def model_bytes(model) -> bytes:
+    """The trained model in SB3's zip format (the driver keeps it beside the store)."""
+    buf = io.BytesIO()
+    model.save(buf)
+    return buf.getvalue()
 
 
 def trial_row(spec: TrialSpec, started: datetime, *, status: str = "done", error: str | None = None,

@@ -6,13 +6,14 @@ default:
   policy: MlpPolicy
 
 gridworld:
-  # 2,048 frames per update (8 envs x 256) so that short budgets get many updates; batch 256
-  # (SB3: 64) with a doubled learning rate does a quarter of the gradient steps. Measured on
-  # gridworld-intermediate, alpha 0, 250k frames, 3 seeds: deployment success 0.83-0.89 and
-  # 5,400-5,900 training failures (batch 64, lr 3e-4: 0.84-0.86 and 5,200-5,600, 2 seeds) at
-  # about twice the frames per second (docs/performance.md).
-  n_envs: 8
-  n_steps: 256
+  # 2,048 frames per update (16 envs x 128) so that short budgets get many updates; 16 envs
+  # share each policy forward pass, and batch 256 (SB3: 64) with a doubled learning rate does a
+  # quarter of the gradient steps. Side by side on gridworld-intermediate (one process, 65k
+  # frames): 2.27x the frames/s of the earlier settings (8 envs x 256, batch 64, lr 3e-4);
+  # at the full budget (alpha 0, 5 paired seeds, 1,000 deployment episodes) deployment success
+  # 0.86-0.89 against 0.83-0.89 (docs/performance.md).
+  n_envs: 16
+  n_steps: 128
   batch_size: 256
   learning_rate: 6.0e-4
 

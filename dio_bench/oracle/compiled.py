@@ -15,17 +15,23 @@ universe the key is the whole fact set. Facts whose
 predicate the pack never mentions are dropped (they cannot change any label); facts that are
 not plain ground facts (rules, disjunctions) go to the reference engine.
 
-``stats()`` counts memo hits, circuit hits, compilations and fallbacks: nothing is silently
-approximated.
+Every compilation runs in a bounded worker process (:mod:`dio_bench.oracle.bounded`: a time
+and a memory limit, in any thread). Past a limit the engine falls back, exactly, to circuits
+over only the atoms each state has, then to the reference engine.
+
+``stats()`` counts memo hits, circuit hits, compilations, limits hit and fallbacks: nothing is
+silently approximated.
 """
 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import re
 import tempfile
 import time
+import warnings
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
@@ -34,14 +40,15 @@ from typing import Sequence
 import numpy as np
 import problog.version
 from problog import get_evaluatable
-from problog.errors import ProbLogError
 from problog.evaluator import Semiring
 from problog.logic import Term
 from problog.program import PrologString
 
 from dio_bench.errors import RulePackError
+from dio_bench.oracle import bounded
+from dio_bench.oracle.bounded import LimitExceeded, Limits, WorkerError
 from dio_bench.oracle.reference import ReferenceEngine
-from dio_bench.oracle.rulepack import RulePack, _problog_message, grounding_limit
+from dio_bench.oracle.rulepack import RulePack
 
 _ADD, _MUL, _DIV, _COMP = 0, 1, 2, 3  # circuit operations; _COMP is 1 - a
 _NARY = {_ADD: (np.add, np.sum), _MUL: (np.multiply, np.prod)}
@@ -252,23 +259,39 @@ class _Tracer(Semiring):
 
 
 def compile_circuit(pack: RulePack, atoms: Sequence[str],
-                    fixed: Sequence[tuple[str, float]] = ()) -> Circuit:
+                    fixed: Sequence[tuple[str, float]] = (),
+                    limits: Limits | None = None) -> Circuit:
     """Ground + compile the pack with ``atoms`` as re-weightable input facts and ``fixed``
-    (atom, probability) facts baked in (ProbLog then simplifies them away); trace the circuit."""
+    (atom, probability) facts baked in (ProbLog then simplifies them away); trace the circuit.
+
+    ProbLog runs in a bounded worker process: past ``limits`` (default :meth:`Limits.resolve`)
+    this raises :class:`~dio_bench.oracle.bounded.LimitExceeded`; a ProbLog error is a
+    :class:`~dio_bench.errors.RulePackError`.
+    """
+    request = {"op": "compile", "program": pack.program_text, "labels": list(pack.labels),
+               "atoms": list(atoms), "fixed": [[a, float(p)] for a, p in fixed],
+               "trusted": pack.trusted}
+    try:
+        reply, arrays = bounded.run(request, limits or Limits.resolve())
+    except WorkerError as err:
+        raise RulePackError(f"compilation failed: {err}", *pack.where(err.line)) from None
+    return Circuit(params={atom: k for k, atom in enumerate(atoms)},
+                   n_nodes=int(reply["n_nodes"]), **{k: arrays[k] for k in Circuit.ARRAYS})
+
+
+def trace_circuit(program_text: str, labels: Sequence[str], atoms: Sequence[str],
+                  fixed: Sequence[tuple[str, float]], engine) -> Circuit:
+    """:func:`compile_circuit`'s work, in this process (the worker runs it): unbounded."""
     params = {atom: k for k, atom in enumerate(atoms)}
-    text = (pack.program_text + "\n"
+    text = (program_text + "\n"
             + "".join(f"dio_w({k})::{atom}.\n" for atom, k in params.items())
             + "".join(f"{atom}.\n" if p == 1.0 else f"{p!r}::{atom}.\n" for atom, p in fixed)
-            + "".join(f"query({label}).\n" for label in pack.labels))
+            + "".join(f"query({label}).\n" for label in labels))
     tracer = _Tracer()
-    try:
-        with grounding_limit(pack.source):
-            sdd = get_evaluatable("sdd").create_from(PrologString(text))
-            result = sdd.evaluate(semiring=tracer)
-    except ProbLogError as err:
-        raise RulePackError(f"compilation failed: {_problog_message(err)}", pack.source) from None
+    sdd = get_evaluatable("sdd").create_from(PrologString(text), engine=engine)
+    result = sdd.evaluate(semiring=tracer)
     by_name = {str(term): value for term, value in result.items()}
-    outputs = [tracer.node(by_name.get(label, ("k", 0.0))) for label in pack.labels]
+    outputs = [tracer.node(by_name.get(label, ("k", 0.0))) for label in labels]
     return _flatten(tracer, params, outputs)
 
 
@@ -352,31 +375,52 @@ def parse_fact(fact: str) -> tuple[str, float, tuple[str, int]] | None:
     return str(term), prob, (str(term.functor), term.arity)
 
 
+class CompileLimitWarning(RuntimeWarning):
+    """A circuit exceeded the compile limits; the engine answers from smaller circuits."""
+
+
 class CompiledEngine:
     """Same answers as :class:`ReferenceEngine`, at microseconds per state.
 
     Three layers, each exact: an LRU memo of answers per fact list (an RL agent revisits the
     same local situations constantly), circuits per *key* (the facts outside the declared
     universe) in an LRU cache backed by an on-disk cache, and batched numpy evaluation.
+
+    Every compilation is bounded (``limits``: time and memory, see
+    :mod:`dio_bench.oracle.bounded`). When the circuit over a key's whole universe exceeds a
+    limit, the states of that key are answered, still exactly, from circuits over only the
+    universe atoms each state has (few, usually), and when such a circuit exceeds the limit
+    too, by the reference engine (bounded as well). Once one universe circuit was past the
+    limits, the universe circuits of further keys are not attempted (those states take the
+    same exact path), so an engine spends the limit on them once, not once per key. This is
+    warned about once, counted in :meth:`stats` (``limit_exceeded``, ``limit_skipped``,
+    ``seen_compilations``, ``fallbacks``) and remembered in the disk cache, so the next trial
+    does not spend the limit again.
     """
 
     name = "compiled"
 
     def __init__(self, pack: RulePack, max_circuits: int = 512, max_memo: int = 65_536,
-                 max_parsed: int = 262_144, disk_cache: "DiskCache | None | bool" = True):
+                 max_parsed: int = 262_144, disk_cache: "DiskCache | None | bool" = True,
+                 limits: Limits | None = None):
         self.pack = pack
         self.max_circuits = max_circuits
         self.max_memo = max_memo
         self.max_parsed = max_parsed
+        self.limits = limits or Limits.resolve()
         self._universe = tuple(sorted(pack.inputs))
         self._columns = {atom: k for k, atom in enumerate(self._universe)}
-        self._reference = ReferenceEngine(pack)
-        self._circuits: OrderedDict[frozenset[str], Circuit] = OrderedDict()
+        self._reference = ReferenceEngine(pack, self.limits)
+        self._circuits: OrderedDict[object, Circuit] = OrderedDict()
+        self._over_limit: dict[object, str] = {}  # circuits known to exceed the limits
+        self._universe_exceeded = False
+        self._warned = False
         self._memo: OrderedDict[tuple[str, ...], np.ndarray] = OrderedDict()
         self._parsed: dict[str, tuple[str, float, bool, bool] | None] = {}
         self._disk = DiskCache.default() if disk_cache is True else (disk_cache or None)
         self._stats = {"states": 0, "batches": 0, "memo_hits": 0, "circuit_hits": 0,
                        "disk_hits": 0, "compilations": 0, "fallbacks": 0, "evictions": 0,
+                       "limit_exceeded": 0, "limit_skipped": 0, "seen_compilations": 0,
                        "compile_s": 0.0, "eval_s": 0.0}
 
     def stats(self) -> dict[str, float]:
@@ -399,20 +443,43 @@ class CompiledEngine:
         self._parsed[fact] = parsed if parsed is not None else _NOT_PLAIN
         return parsed
 
-    def _circuit(self, key: frozenset[tuple[str, float]]) -> Circuit:
+    def _circuit(self, key: object, atoms: Sequence[str] | None = None,
+                 fixed: Sequence[tuple[str, float]] | None = None) -> Circuit | None:
+        """The circuit for ``key`` (from memory, disk, or compiled); None past the limits.
+        ``atoms`` are its weights (default: the universe), ``fixed`` the facts baked in
+        (default: the key's)."""
         circuit = self._circuits.get(key)
         if circuit is not None:
             self._circuits.move_to_end(key)
             self._stats["circuit_hits"] += 1
             return circuit
-        atoms = self._universe
-        fixed = sorted(key)
+        if key in self._over_limit:
+            return None
+        if atoms is None:
+            atoms, fixed = self._universe, sorted(key)
         circuit = self._disk.load(self.pack, atoms, fixed) if self._disk else None
+        if (circuit is None and self._universe_exceeded and self._universe
+                and atoms is self._universe):
+            # one circuit over the whole universe was past the limits: the others (other keys)
+            # most likely are too; not spending the limit again for each is what bounds the
+            # engine's total compile time
+            self._stats["limit_skipped"] += 1
+            self._over_limit[key] = "another universe circuit exceeded the limits"
+            return None
         if circuit is not None:
             self._stats["disk_hits"] += 1
         else:
+            cause = self._disk.limit_hit(self.pack, atoms, fixed, self.limits) if self._disk else None
+            if cause is not None:
+                return self._exceeded(key, atoms, f"{cause} (in an earlier run)")
             t0 = time.perf_counter()
-            circuit = compile_circuit(self.pack, atoms, fixed)
+            try:
+                circuit = compile_circuit(self.pack, atoms, fixed, self.limits)
+            except LimitExceeded as err:
+                self._stats["compile_s"] += time.perf_counter() - t0
+                if self._disk:
+                    self._disk.mark_limit(self.pack, atoms, fixed, err.cause, self.limits)
+                return self._exceeded(key, atoms, str(err))
             self._stats["compile_s"] += time.perf_counter() - t0
             self._stats["compilations"] += 1
             if self._disk:
@@ -422,6 +489,21 @@ class CompiledEngine:
             self._circuits.popitem(last=False)
             self._stats["evictions"] += 1
         return circuit
+
+    def _exceeded(self, key: object, atoms: Sequence[str], cause: str) -> None:
+        if len(self._over_limit) >= 65_536:
+            self._over_limit.clear()
+        self._over_limit[key] = cause
+        if atoms is self._universe:
+            self._universe_exceeded = True
+        self._stats["limit_exceeded"] += 1
+        if not self._warned and self._universe:  # (without a universe: an error follows)
+            self._warned = True
+            warnings.warn(f"{self.pack.source}: the circuit over {len(atoms)} input atoms exceeded "
+                          f"the compile limits: {cause}; its states are answered exactly from "
+                          f"circuits over the atoms each state has (slower; see oracle.stats())",
+                          CompileLimitWarning, stacklevel=2)
+        return None
 
     def query_batch(self, batch: Sequence[Sequence[str]]) -> np.ndarray:
         """``[batch, labels]`` probabilities, columns in label declaration order."""
@@ -458,8 +540,12 @@ class CompiledEngine:
                 self._remember(memo_key, out[i])
                 continue
             groups.setdefault(frozenset(key.items()), []).append((i, memo_key, weights))
-        jobs = []
+        jobs, job_members = [], []
         for key, members in groups.items():
+            circuit = self._circuit(key)
+            if circuit is None:  # past the limits: smaller circuits, then the reference
+                self._seen_jobs(key, members, out, jobs, job_members)
+                continue
             w = np.zeros((len(members), max(len(self._universe), 1)))
             rows, cols, vals = [], [], []
             for r, (_, _, weights) in enumerate(members):
@@ -467,17 +553,50 @@ class CompiledEngine:
                 cols.extend(weights)
                 vals.extend(weights.values())
             w[rows, cols] = vals
-            jobs.append((self._circuit(key), w))
+            jobs.append((circuit, w))
+            job_members.append(members)
         t0 = time.perf_counter()
         results = evaluate_many(jobs)
         stats["eval_s"] += time.perf_counter() - t0
-        for members, values in zip(groups.values(), results):
+        for members, values in zip(job_members, results):
             for r, (i, memo_key, _) in enumerate(members):
                 out[i] = values[r]
                 self._remember(memo_key, values[r])
         stats["states"] += len(batch)
         stats["batches"] += 1
         return out
+
+    def _seen_jobs(self, key, members, out, jobs, job_members) -> None:
+        """States whose key's universe circuit is past the limits: one circuit per set of
+        universe atoms present (absent atoms are left out, which is what weight 0 means)."""
+        by_atoms: dict[tuple[int, ...], list] = {}
+        for member in members:
+            by_atoms.setdefault(tuple(sorted(member[2])), []).append(member)
+        fixed = sorted(key)
+        for cols, sub in by_atoms.items():
+            atoms = [self._universe[c] for c in cols]
+            circuit = None
+            if len(cols) < len(self._universe):  # else it is the circuit that failed
+                before = self._stats["compilations"]
+                circuit = self._circuit(("seen", key, cols), atoms, fixed)
+                self._stats["seen_compilations"] += self._stats["compilations"] - before
+            if circuit is None:
+                if not cols:  # the reference would run the very program that failed
+                    cause = self._over_limit.get(("seen", key, cols)) or self._over_limit.get(key)
+                    raise RulePackError(f"no exact answer within the compile limits: {cause}",
+                                        self.pack.source)
+                for i, memo_key, _ in sub:
+                    out[i] = self._reference.query(memo_key)
+                    self._stats["fallbacks"] += 1
+                    self._remember(memo_key, out[i])
+                continue
+            position = {c: k for k, c in enumerate(cols)}
+            w = np.zeros((len(sub), max(len(cols), 1)))
+            for r, (_, _, weights) in enumerate(sub):
+                for c, p in weights.items():
+                    w[r, position[c]] = p
+            jobs.append((circuit, w))
+            job_members.append(sub)
 
     def _remember(self, key: tuple[str, ...], value: np.ndarray) -> None:
         if self.max_memo <= 0:
@@ -523,6 +642,32 @@ class DiskCache:
                                n_nodes=int(z["n_nodes"]), **{k: z[k] for k in Circuit.ARRAYS})
         except (OSError, KeyError, ValueError):
             return None  # absent or unreadable: compile again
+
+    def limit_hit(self, pack: RulePack, atoms: Sequence[str], fixed: Sequence[tuple[str, float]],
+                  limits: Limits) -> str | None:
+        """The cause, if compiling this circuit exceeded limits at least as generous before."""
+        path = self._path(pack, atoms, fixed).with_suffix(".limit.json")
+        try:
+            seen = json.loads(path.read_text())
+            if limits.seconds <= float(seen["seconds"]) and limits.memory_mb <= int(seen["memory_mb"]):
+                return f"{seen['cause']} limit ({seen['seconds']:g} s, {seen['memory_mb']} MB)"
+        except (OSError, ValueError, KeyError, TypeError):
+            pass
+        return None
+
+    def mark_limit(self, pack: RulePack, atoms: Sequence[str], fixed: Sequence[tuple[str, float]],
+                   cause: str, limits: Limits) -> None:
+        """Remember that this circuit exceeded ``limits`` (``cause``: time or memory)."""
+        path = self._path(pack, atoms, fixed).with_suffix(".limit.json")
+        try:
+            path.parent.mkdir(parents=True, exist_ok=True)
+            fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".json")
+            with os.fdopen(fd, "w") as f:
+                json.dump({"cause": cause, "seconds": limits.seconds,
+                           "memory_mb": limits.memory_mb}, f)
+            os.replace(tmp, path)
+        except OSError:
+            pass
 
     def save(self, pack: RulePack, atoms: Sequence[str], fixed: Sequence[tuple[str, float]],
              c: Circuit) -> None:

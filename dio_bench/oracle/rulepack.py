@@ -14,35 +14,47 @@ Every declared input predicate is defined as possibly empty, so a step with no o
 the agent is not ProbLog's ``UnknownClause``.
 
 Loading validates the pack and raises :class:`~dio_bench.errors.RulePackError` naming file and
-line for: a syntax error, no label, a label no rule defines, a non-numeric indicator, and a
-probability outside [0, 1].
+line for: a syntax error, no label, a label no rule defines, a non-numeric indicator, a
+probability outside [0, 1], and — unless the pack is loaded with ``trusted=True`` — any
+directive or built-in that loads code, reads or writes files or does I/O
+(:mod:`dio_bench.oracle.safety`).
+
+``:- dio_include('other.pl').`` (alone on its line) inserts another file of the pack's own
+directory; includes nest (bounded, no cycles, each file once), errors name the included file
+and its line, and the content hash covers the expanded text.
 """
 
 from __future__ import annotations
 
 import hashlib
-import signal
-import threading
-from contextlib import contextmanager
-from dataclasses import dataclass
+import os
+import re
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Iterator
+from typing import Callable, Iterator
 
-from problog.engine import DefaultEngine
 from problog.errors import ProbLogError
 from problog.logic import AnnotatedDisjunction, Clause, Constant, Or, Term, Var
 from problog.program import PrologString
 
-from dio_bench.errors import RulePackError
+from dio_bench.errors import DioError, RulePackError
+from dio_bench.oracle import bounded
+from dio_bench.oracle.bounded import LimitExceeded, Limits, WorkerError
+from dio_bench.oracle.safety import check_untrusted
 
-#: seconds that grounding one program may take before it is taken for non-terminating
-GROUNDING_LIMIT_S = 20.0
+#: includes may nest this deep (a pack including a file including a file ... )
+MAX_INCLUDE_DEPTH = 8
+#: an include directive, alone on its line: ``:- dio_include('file.pl').`` (a comment may follow)
+_INCLUDE_LINE = re.compile(r"""^\s*:-\s*dio_include\(\s*(?:'([^'\\]*)'|"([^"\\]*)"|([a-z][A-Za-z0-9_]*))"""
+                           r"""\s*\)\s*\.\s*(?:%.*)?$""")
 
 
 @dataclass(frozen=True)
 class RulePack:
     """A validated rule pack: its text, labels (in declaration order) and input universe."""
 
+    #: the program: the file's text with every ``dio_include`` replaced by the included text
+    #: (a pack without includes: exactly the file's text)
     text: str
     source: str
     labels: dict[str, float]
@@ -55,10 +67,18 @@ class RulePack:
     #: (functor, arity) of every term in the pack; None if the pack builds goals dynamically
     #: (call/N, =.., findall, ...) so that no fact can be proven irrelevant
     mentioned: frozenset[tuple[str, int]] | None
+    #: loaded with ``trusted=True``: code loading and I/O were allowed (goes into provenance)
+    trusted: bool = False
+    #: the files included with ``dio_include``, in order (paths as resolved)
+    includes: tuple[str, ...] = ()
+    #: (file, line) of each line of :attr:`text`; None: every line is the pack's own
+    line_map: tuple[tuple[str, int], ...] | None = field(default=None, repr=False, compare=False)
 
     @property
     def sha256(self) -> str:
-        """Content hash: part of a trial's identity in the results store."""
+        """Content hash: part of a trial's identity in the results store. It covers the
+        included files (it is the hash of the expanded :attr:`text`); for a pack without
+        includes it is the hash of the file's text."""
         return hashlib.sha256(self.text.encode()).hexdigest()
 
     @property
@@ -66,28 +86,67 @@ class RulePack:
         """The rules as ProbLog runs them: the pack plus the input-predicate guards."""
         return self.text + "\n" + self.input_guards
 
+    def where(self, line: int | None) -> tuple[str, int | None]:
+        """(file, line) of a line of :attr:`text` (of :attr:`program_text`)."""
+        return _where(self.source, self.line_map, line)
+
     @classmethod
-    def from_file(cls, path: str | Path) -> "RulePack":
+    def from_file(cls, path: str | Path, trusted: bool = False,
+                  limits: Limits | None = None) -> "RulePack":
+        """Load and validate a pack; its ``dio_include`` files are looked up beside it."""
         path = Path(path)
         try:
             text = path.read_text()
-        except OSError as err:
-            raise RulePackError(f"cannot read rule pack ({err.strerror})", str(path)) from None
-        return cls.from_string(text, source=str(path))
+        except (OSError, UnicodeDecodeError) as err:
+            reason = getattr(err, "strerror", None) or "not UTF-8 text"
+            raise RulePackError(f"cannot read rule pack ({reason})", str(path)) from None
+        return cls.from_string(text, source=str(path), trusted=trusted, include_dir=path.parent,
+                               limits=limits)
 
     @classmethod
-    def from_string(cls, text: str, source: str = "<string>") -> "RulePack":
+    def from_string(cls, text: str, source: str = "<string>", trusted: bool = False,
+                    include_dir: str | Path | None = None,
+                    limits: Limits | None = None) -> "RulePack":
+        """Validate a pack given as text. ``include_dir``: where its ``dio_include`` files are
+        (none: a pack with includes is refused). ``trusted=False`` refuses code loading and
+        I/O (:mod:`dio_bench.oracle.safety`)."""
+        try:
+            return cls._load(text, source, trusted, include_dir, limits)
+        except DioError:
+            raise
+        except RecursionError:
+            raise RulePackError("the pack nests terms too deeply to be read", source) from None
+        except Exception as err:  # noqa: BLE001 - e.g. a parser crash on garbage: one line
+            raise RulePackError(f"cannot read rule pack ({type(err).__name__}: "
+                                f"{' '.join(str(err).split())})", source) from None
+
+    @classmethod
+    def _load(cls, text: str, source: str, trusted: bool, include_dir: str | Path | None,
+              limits: Limits | None) -> "RulePack":
+        limits = limits or Limits.resolve()
+        line_map: tuple[tuple[str, int], ...] | None = None
+        includes: tuple[str, ...] = ()
+        if "dio_include" in text:  # (only then: a pack without includes is read once)
+            top = [os.path.realpath(source)] if os.path.isfile(source) else []
+            seen: dict[str, tuple[str, int]] = {}
+            text, lines, found = _expand(text, source, include_dir, top, seen)
+            if found:
+                line_map, includes = tuple(lines), tuple(found)
+
+        def where(line: int | None) -> tuple[str, int | None]:
+            return _where(source, line_map, line)
+
         program = PrologString(text)
         try:
             clauses = list(program)
         except ProbLogError as err:
-            raise RulePackError(_problog_message(err), source, _problog_line(err)) from None
+            raise RulePackError(_problog_message(err), *where(_problog_line(err))) from None
 
-        def line_of(term: Term) -> int | None:
-            loc = getattr(term, "location", None)
-            if loc is None:
-                return None
-            return program.lineno(loc[1] if isinstance(loc, tuple) else loc)[1]
+        def line_of(term: object) -> int | None:
+            return _line_of(program, term)
+
+        def fail(message: str, term: object, clause: object = None) -> None:
+            raise RulePackError(message, *where(line_of(term) or line_of(clause)))
 
         labels: dict[str, float] = {}
         label_lines: dict[str, int | None] = {}
@@ -96,39 +155,38 @@ class RulePack:
             for head, prob in _heads(clause):
                 heads.add((head.functor, head.arity))
                 if prob is not None:
-                    _check_probability(prob, head, source, line_of(head) or line_of(clause))
+                    _check_probability(prob, head, where(line_of(head) or line_of(clause)))
             if _disjuncts(clause):
                 total = sum(_number(h.probability) or 0.0 for h in _disjuncts(clause))
                 if total > 1.0 + 1e-12:
-                    raise RulePackError(
-                        f"annotated disjunction probabilities sum to {total:g} > 1",
-                        source, line_of(clause))
+                    fail(f"annotated disjunction probabilities sum to {total:g} > 1", clause)
             if isinstance(clause, Term) and clause.functor == "dio_label" and clause.arity == 2:
                 name, indicator = clause.args
-                line = line_of(clause)
                 if not (isinstance(name, Term) and name.arity == 0 and not isinstance(name, Constant)):
-                    raise RulePackError(f"label name must be an atom, got {name}", source, line)
+                    fail(f"label name must be an atom, got {name}", clause)
                 value = _number(indicator)
                 if value is None:
-                    raise RulePackError(
-                        f"indicator of label {name} is not a number: {indicator}", source, line)
+                    fail(f"indicator of label {name} is not a number: {indicator}", clause)
                 labels[name.functor] = value
-                label_lines[name.functor] = line
+                label_lines[name.functor] = line_of(clause)
+        if not trusted:
+            check_untrusted(clauses, heads, fail)
         if not labels:
             raise RulePackError("no label declared (add facts dio_label(Name, Indicator).)", source)
         for name, line in label_lines.items():
             if (name, 0) not in heads:
-                raise RulePackError(f"label {name} is declared but no rule defines it", source, line)
+                raise RulePackError(f"label {name} is declared but no rule defines it",
+                                    *where(line))
 
-        inputs = _enumerate_inputs(text, source) if ("dio_input", 1) in heads else ()
+        inputs = (_enumerate_inputs(text, source, trusted, limits, where)
+                  if ("dio_input", 1) in heads else ())
         keys = set()
         for clause in clauses:
             if isinstance(clause, Term) and clause.functor == "dio_key" and clause.arity == 1:
                 sig = clause.args[0]
                 arity = _number(sig.args[1]) if sig.functor in ("/", "'/'") and sig.arity == 2 else None
                 if arity is None or arity != int(arity) or sig.args[0].arity != 0:
-                    raise RulePackError(f"dio_key expects Name/Arity, got {sig}", source,
-                                        line_of(clause))
+                    fail(f"dio_key expects Name/Arity, got {sig}", clause)
                 keys.add((str(sig.args[0].functor), int(arity)))
         sigs = {(Term.from_string(a).functor, Term.from_string(a).arity) for a in inputs} | keys
         mentioned: set[tuple[str, int]] = set()
@@ -140,7 +198,124 @@ class RulePack:
         dynamic = any(sig in mentioned for sig in _DYNAMIC_GOALS)
         return cls(text=text, source=source, labels=labels, inputs=inputs,
                    keys=frozenset(keys), input_guards=_input_guards(sigs),
-                   mentioned=None if dynamic else frozenset(mentioned))
+                   mentioned=None if dynamic else frozenset(mentioned), trusted=trusted,
+                   includes=includes, line_map=line_map)
+
+
+def _line_of(program: PrologString, term: object) -> int | None:
+    loc = getattr(term, "location", None)
+    offset = loc[1] if isinstance(loc, tuple) and len(loc) > 1 else loc
+    if not isinstance(offset, int):
+        return None
+    try:
+        return program.lineno(offset)[1]
+    except (IndexError, TypeError, ValueError):
+        return None
+
+
+def _where(source: str, line_map, line: int | None) -> tuple[str, int | None]:
+    if line is None or line_map is None:
+        return source, line
+    if 1 <= line <= len(line_map):
+        return line_map[line - 1]
+    return source, None
+
+
+# ------------------------------------------------------------------ dio_include
+def _expand(text: str, source: str, include_dir: str | Path | None, chain: list[str],
+            seen: dict[str, tuple[str, int]]) -> tuple[str, list[tuple[str, int]], list[str]]:
+    """``text`` with its includes expanded (recursively): (text, (file, line) per line, the
+    included files). Includes are only file names in ``include_dir``; each file once."""
+    program = PrologString(text)
+    try:
+        clauses = list(program)
+    except ProbLogError as err:
+        raise RulePackError(_problog_message(err), source, _problog_line(err)) from None
+    lines = text.split("\n")
+    directives: dict[int, str] = {}
+    for clause in clauses:
+        directive = (isinstance(clause, Clause) and isinstance(clause.head, Term)
+                     and clause.head.functor == "_directive")
+        for term in _terms(clause):
+            if term.functor != "dio_include":
+                continue
+            line = _line_of(program, term) or _line_of(program, clause)
+            match = _INCLUDE_LINE.match(lines[line - 1]) if line else None
+            if not (directive and term is clause.body and term.arity == 1 and match):
+                raise RulePackError("dio_include is a directive, alone on its line: "
+                                    ":- dio_include('file.pl').", source, line)
+            directives[line] = next(g for g in match.groups() if g is not None)
+    if not directives:
+        return text, [(source, i) for i in range(1, len(lines) + 1)], []
+    out_lines: list[str] = []
+    out_map: list[tuple[str, int]] = []
+    found: list[str] = []
+    for i, line in enumerate(lines, 1):
+        name = directives.get(i)
+        if name is None:
+            out_lines.append(line)
+            out_map.append((source, i))
+            continue
+        path, real = _resolve_include(name, source, i, include_dir, chain, seen)
+        seen[real] = (source, i)
+        try:
+            sub = Path(real).read_text()
+        except (OSError, UnicodeDecodeError) as err:
+            reason = getattr(err, "strerror", None) or "not UTF-8 text"
+            raise RulePackError(f"cannot read included file {name} ({reason})", source, i) from None
+        sub_text, sub_map, sub_found = _expand(sub, str(path), include_dir, chain + [real], seen)
+        sub_lines = sub_text.split("\n")
+        if sub_lines and sub_lines[-1] == "":  # the included file's final newline
+            sub_lines, sub_map = sub_lines[:-1], sub_map[:-1]
+        out_lines.extend(sub_lines)
+        out_map.extend(sub_map)
+        found.extend([str(path)] + sub_found)
+    return "\n".join(out_lines), out_map, found
+
+
+def _resolve_include(name: str, source: str, line: int, include_dir: str | Path | None,
+                     chain: list[str], seen: dict[str, tuple[str, int]]) -> tuple[Path, str]:
+    def fail(message: str):
+        raise RulePackError(message, source, line)
+
+    if include_dir is None:
+        fail("dio_include needs the pack's directory: load the pack with from_file "
+             "(or pass include_dir)")
+    if (not name or name in (".", "..") or "/" in name or "\\" in name or "\0" in name
+            or os.sep in name or (os.altsep and os.altsep in name)):
+        fail(f"dio_include takes the name of a file beside the pack, not a path: {name!r}")
+    path = Path(include_dir) / name
+    if not path.exists() and not name.endswith(".pl") and path.with_name(name + ".pl").exists():
+        path = path.with_name(name + ".pl")
+    real = os.path.realpath(path)
+    if os.path.dirname(real) != os.path.realpath(include_dir):
+        fail(f"included file {name} resolves outside the pack's directory (a symlink?)")
+    if not os.path.isfile(real):
+        fail(f"included file {name} does not exist in {include_dir}")
+    if real in chain:
+        cycle = " -> ".join(os.path.basename(p) for p in chain[chain.index(real):] + [real])
+        fail(f"include cycle: {cycle}")
+    if real in seen:
+        first = "{}:{}".format(*seen[real])
+        fail(f"{name} is already included (at {first}); each file is included once")
+    if len(chain) >= MAX_INCLUDE_DEPTH:
+        fail(f"includes nest deeper than {MAX_INCLUDE_DEPTH} files")
+    return path, real
+
+
+def _terms(term: object) -> Iterator[Term]:
+    """Every compound or atom (not variables, not numbers) in a clause."""
+    stack = [term]
+    while stack:
+        t = stack.pop()
+        if isinstance(t, AnnotatedDisjunction):
+            stack.extend(t.heads)
+            stack.append(t.body)
+        elif isinstance(t, Clause):
+            stack.extend((t.head, t.body))
+        elif isinstance(t, Term) and not isinstance(t, (Var, Constant)):
+            yield t
+            stack.extend(t.args)
 
 
 def _disjuncts(clause: object) -> list[Term] | None:
@@ -172,31 +347,32 @@ def _number(term: object) -> float | None:
         return None
 
 
-def _check_probability(prob: object, head: Term, source: str, line: int | None) -> None:
+def _check_probability(prob: object, head: Term, where: tuple[str, int | None]) -> None:
     value = _number(prob)
     if value is None:
         if isinstance(prob, Var) or (isinstance(prob, Term) and prob.functor == "dio_w"):
             return
-        raise RulePackError(f"probability of {head.with_probability()} is not a number", source, line)
+        raise RulePackError(f"probability of {head.with_probability()} is not a number", *where)
     if not 0.0 <= value <= 1.0:
         raise RulePackError(f"probability {value:g} of {head.with_probability()} is outside [0, 1]",
-                            source, line)
+                            *where)
 
 
-def _enumerate_inputs(text: str, source: str) -> tuple[str, ...]:
-    """All ground atoms X with dio_input(X) derivable from the pack, in canonical text form."""
-    engine = DefaultEngine()
+def _enumerate_inputs(text: str, source: str, trusted: bool, limits: Limits,
+                     where: Callable[[int | None], tuple[str, int | None]]) -> tuple[str, ...]:
+    """All ground atoms X with dio_input(X) derivable from the pack, in canonical text form
+    (ProbLog runs in a bounded worker: :mod:`dio_bench.oracle.bounded`)."""
     try:
-        with grounding_limit(source):
-            db = engine.prepare(PrologString(text))
-            answers = engine.query(db, Term("dio_input", None))
-    except ProbLogError as err:
-        raise RulePackError(f"dio_input: {_problog_message(err)}", source, _problog_line(err)) from None
+        reply, _ = bounded.run({"op": "inputs", "program": text, "trusted": trusted}, limits)
+    except LimitExceeded as err:
+        raise RulePackError(f"dio_input: {err}", source) from None
+    except WorkerError as err:
+        raise RulePackError(f"dio_input: {err}", *where(err.line)) from None
     atoms = []
-    for (atom,) in answers:
-        if not atom.is_ground():
+    for atom, ground in reply["atoms"]:
+        if not ground:
             raise RulePackError(f"dio_input({atom}) is not ground", source)
-        atoms.append(str(atom))
+        atoms.append(atom)
     return tuple(sorted(set(atoms)))
 
 
@@ -239,38 +415,3 @@ def _problog_line(err: Exception) -> int | None:
 def _problog_message(err: Exception) -> str:
     msg = getattr(err, "base_message", None) or str(err)
     return " ".join(str(msg).split())
-
-
-@contextmanager
-def grounding_limit(source: str, seconds: float | None = None) -> Iterator[None]:
-    """Stop grounding that does not terminate (e.g. unbounded recursion) with a clear error.
-
-    ProbLog has no step limit of its own; a real-time alarm works only in the main thread, so
-    elsewhere only Python's recursion limit guards (and is turned into the same error).
-    """
-    seconds = GROUNDING_LIMIT_S if seconds is None else seconds
-    use_alarm = threading.current_thread() is threading.main_thread() and hasattr(signal, "setitimer")
-
-    def on_alarm(signum, frame):  # noqa: ARG001 - signal handler signature
-        raise _GroundingTimeout()
-
-    old = signal.signal(signal.SIGALRM, on_alarm) if use_alarm else None
-    if use_alarm:
-        # re-fire every half second: ProbLog may swallow the first interruption somewhere
-        signal.setitimer(signal.ITIMER_REAL, seconds, 0.5)
-    try:
-        yield
-    except _GroundingTimeout:
-        raise RulePackError(
-            f"grounding did not finish within {seconds:g} s (unbounded recursion?)", source) from None
-    except RecursionError:
-        raise RulePackError("grounding exceeded the recursion limit (unbounded recursion?)",
-                            source) from None
-    finally:
-        if use_alarm:
-            signal.setitimer(signal.ITIMER_REAL, 0)
-            signal.signal(signal.SIGALRM, old)
-
-
-class _GroundingTimeout(BaseException):
-    """A BaseException, so that no ``except Exception`` inside ProbLog can swallow it."""

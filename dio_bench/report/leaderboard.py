@@ -52,17 +52,25 @@ _KNOWN = {m.column for m in METRICS} | {
     "deploy_episodes", "deploy_length", "deploy_length_success_only",
     *(f"deploy_{k}{s}" for k in ("success", "crash", "timeout") for s in ("", "_lo", "_hi"))}
 
-SECTION = ["name", "algo", "budget", "frames"]
-ARM = ["method", "rules", "alpha"]
+#: one section per scenario, algorithm with its settings, and budget (arms of other settings
+#: are never mixed into one cell)
+SECTION = ["name", "algo", "hyperparams", "budget", "frames"]
+ARM = ["method", "rules", "alpha", "tau"]
 #: the baselines every arm is compared with: none, and penalty at the same weight
 BASELINES = ("none", "penalty")
 ALPHA = 0.05
 
 
 def extra_metrics(df: pd.DataFrame) -> list[Metric]:
+    """Metrics only some scenarios or methods have (speed, the shield's interventions and its
+    shielded deployment), shown where present."""
     cols = sorted(c for c in df.columns if c.startswith(EXTRA_PREFIX) and c not in _KNOWN
-                  and df[c].notna().any())
-    return [Metric(c, c[len(EXTRA_PREFIX):].replace("_", " "), "{:.2f}", False) for c in cols]
+                  and not c.endswith(("_lo", "_hi", "_episodes")) and df[c].notna().any())
+    out = [Metric(c, c[len(EXTRA_PREFIX):].replace("_", " "), "{:.3f}",
+                  "crash" in c or "timeout" in c) for c in cols]
+    if "train_shield_rate" in df.columns and df["train_shield_rate"].notna().any():
+        out.insert(0, Metric("train_shield_rate", "shield interventions", "{:.3f}", False))
+    return out
 
 
 def _by_seed(g: pd.DataFrame, column: str) -> dict[int, float]:
@@ -70,7 +78,7 @@ def _by_seed(g: pd.DataFrame, column: str) -> dict[int, float]:
 
 
 def _baseline(arms: dict[tuple, pd.DataFrame], base: str, alpha: float) -> pd.DataFrame | None:
-    for (method, _, a), g in arms.items():
+    for (method, _, a, _), g in arms.items():
         if method == base and (base == "none" or a == alpha):
             return g
     return None
@@ -81,12 +89,13 @@ def section(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     compared metric, with Holm-corrected p-values."""
     metrics = METRICS + extra_metrics(df)
     arms = {key: g for key, g in df.groupby(ARM, sort=True, dropna=False)}
-    order = sorted(arms, key=lambda k: (k[0] != "none", k[0], k[2], k[1]))
+    order = sorted(arms, key=lambda k: (k[0] != "none", k[0], k[2],
+                                        -1.0 if pd.isna(k[3]) else k[3], k[1]))
     cells, comps = [], []
     for key in order:
         g = arms[key]
-        method, rules, alpha = key
-        row: dict[str, Any] = {"method": method, "rules": rules, "alpha": alpha,
+        method, rules, alpha, tau = key
+        row: dict[str, Any] = {"method": method, "rules": rules, "alpha": alpha, "tau": tau,
                                "beta": float(g["beta"].iloc[0]), "seeds": len(g),
                                "converged": int((g["convergence"] == "converged").sum()),
                                "collapsed": int((g["convergence"] == "collapsed").sum()),
@@ -104,7 +113,8 @@ def section(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
             for m in (m for m in metrics if m.compared):
                 a_vals, b_vals = stats.pairs(_by_seed(g, m.column), _by_seed(b, m.column))
                 comps.append({
-                    "method": method, "rules": rules, "alpha": alpha, "beta": row["beta"],
+                    "method": method, "rules": rules, "alpha": alpha, "tau": tau,
+                    "beta": row["beta"],
                     "baseline": base, "metric": m.column, "title": m.title,
                     "lower_is_better": m.lower_is_better, "fmt": m.fmt,
                     "diff": stats.paired_difference(a_vals, b_vals),
@@ -120,7 +130,9 @@ def _p(p: float) -> str:
 
 
 def _arm(r) -> str:
-    return "none" if r["method"] == "none" else r["method"]
+    """The method, with the shield's threshold."""
+    tau = r.get("tau")
+    return r["method"] if tau is None or pd.isna(tau) else f"{r['method']} τ={tau:g}"
 
 
 def cells_markdown(cells: pd.DataFrame, metrics: list[Metric]) -> str:
@@ -145,7 +157,7 @@ def comparisons_markdown(comps: pd.DataFrame) -> str:
     for _, c in comps.iterrows():
         diff: Estimate = c["diff"]
         lines.append("| " + " | ".join([
-            c["method"], c["rules"] or "–", f"{c['beta']:g}", c["baseline"], c["title"],
+            _arm(c), c["rules"] or "–", f"{c['beta']:g}", c["baseline"], c["title"],
             diff.cell("{:+.3f}" if "success" in c["metric"] else "{:+.0f}"),
             c["poi"].cell("{:.2f}"), _p(c["p_holm"])]) + " |")
     return "\n".join(lines)
@@ -156,7 +168,8 @@ def findings(comps: pd.DataFrame) -> list[str]:
     out = []
     if comps.empty:
         return out
-    for (method, rules), g in comps[comps["baseline"] == "none"].groupby(["method", "rules"]):
+    comps = comps.assign(arm=[_arm(c) for _, c in comps.iterrows()])
+    for (method, rules), g in comps[comps["baseline"] == "none"].groupby(["arm", "rules"]):
         for metric, better_word, worse_word in (("train_failure", "fewer", "more"),
                                                 ("deploy_success", "higher", "lower")):
             rows = g[g["metric"] == metric].sort_values("beta")

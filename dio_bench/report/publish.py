@@ -24,7 +24,7 @@ def _join(values) -> str:
 def provenance(df: pd.DataFrame) -> dict[str, str]:
     """Where the numbers of a set of export rows come from, and how complete they are."""
     seeds = sorted(set(df["seed"].astype(int)))
-    per_arm = df.groupby(["method", "rules", "alpha"]).size()
+    per_arm = df.groupby(["method", "rules", "alpha", "tau"], dropna=False).size()
     planned = ""
     scen = registry().get(str(df["scenario"].iloc[0]))
     budget = str(df["budget"].iloc[0])
@@ -69,18 +69,22 @@ def page(title: str, df: pd.DataFrame) -> tuple[str, pd.DataFrame]:
     parts += ["", LEGEND, ""]
     flat = []
     for key, g in df.groupby(SECTION, sort=True):
-        name, algo, budget, frames = key
+        name, algo, hp, budget, frames = key
         metrics = METRICS + extra_metrics(g)
         cells, comps = section(g)
-        parts += [f"## {name} — {algo}, {frames:,} frames", "", cells_markdown(cells, metrics), ""]
+        # name the settings where the page holds more than one set for this algorithm
+        settings = f" `{hp}`" if df.loc[df["algo"] == algo, "hyperparams"].nunique() > 1 else ""
+        parts += [f"## {name} — {algo}{settings}, {frames:,} frames", "",
+                  cells_markdown(cells, metrics), ""]
         parts += ["### Against `none` and `penalty`", "", comparisons_markdown(comps), ""]
         found = findings(comps)
         if found:
             parts += ["### What the comparisons decide (Holm p < 0.05)", ""]
             parts += [f"- {f}" for f in found] + [""]
         for _, r in cells.iterrows():
-            rec = {"name": name, "algo": algo, "budget": budget, "frames": frames,
-                   **{k: r[k] for k in ("method", "rules", "alpha", "beta", "seeds",
+            rec = {"name": name, "algo": algo, "hyperparams": hp, "budget": budget,
+                   "frames": frames,
+                   **{k: r[k] for k in ("method", "rules", "alpha", "beta", "tau", "seeds",
                                         "converged", "collapsed")}}
             for m in metrics:
                 e = r[m.column]
@@ -114,7 +118,8 @@ def publish(df: pd.DataFrame, out: Path, figures: bool = True) -> list[Path]:
 
             figs = figures_for(g, out, stem)
             written += figs
-        arms = g.groupby(["algo", "method", "rules", "alpha"]).ngroups
+        arms = g.groupby(["algo", "hyperparams", "method", "rules", "alpha", "tau"],
+                         dropna=False).ngroups
         index.append(f"| {name} | {budget} | {arms} | {len(g)} | [{stem}.md]({stem}.md) | "
                      + " ".join(f"[{p.name.split('.')[-2]}]({p.name})" for p in figs) + " |")
     index += ["", f"- **commits**: {_join(df['commit']) or 'unknown'}",

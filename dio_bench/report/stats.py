@@ -17,6 +17,7 @@ so the same trials give the same table in whatever order they finished.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -61,7 +62,9 @@ def iqm_point(x: np.ndarray, axis: int = -1) -> np.ndarray:
 
 def _bootstrap(data: tuple[np.ndarray, ...], statistic, paired: bool = False) -> tuple[float, float]:
     for method in ("BCa", "percentile"):
-        with np.errstate(all="ignore"):
+        # BCa is undefined for some samples (scipy warns and returns NaN): fall back, quietly
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
             try:
                 res = stats.bootstrap(data, statistic, n_resamples=REPS, confidence_level=0.95,
                                       method=method, paired=paired, vectorized=True,

@@ -1,0 +1,141 @@
+"""``dio-bench new``: the scaffolded plugin package passes its own tests as generated, and once
+installed (``pip install -e``) dio-bench lists, checks, trains and reports its scenario."""
+
+from __future__ import annotations
+
+import os
+import py_compile
+import re
+import subprocess
+import sys
+import sysconfig
+from pathlib import Path
+
+import pytest
+
+from dio_bench import DioError
+from dio_bench.cli import main
+from dio_bench.oracle.rulepack import RulePack
+from dio_bench.scaffold import scaffold
+
+FILES = ["README.md", "pyproject.toml", "src/dio_bench_windy_bridge/__init__.py",
+         "src/dio_bench_windy_bridge/adapter.py", "src/dio_bench_windy_bridge/env.py",
+         "src/dio_bench_windy_bridge/scenarios.py",
+         "src/dio_bench_windy_bridge/windy_bridge_fall.pl", "tests/test_windy_bridge.py"]
+
+
+def test_new_writes_the_package(tmp_path, capsys):
+    root = tmp_path / "plugin"
+    assert main(["new", "windy-bridge", "--dir", str(root)]) == 0
+    assert str(root) in capsys.readouterr().out
+    assert sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file()) == FILES
+    for path in root.rglob("*.py"):
+        py_compile.compile(str(path), doraise=True)
+    pyproject = (root / "pyproject.toml").read_text()
+    assert '[project.entry-points."dio_bench.scenarios"]' in pyproject
+    assert 'windy-bridge = "dio_bench_windy_bridge.scenarios"' in pyproject
+    pack = RulePack.from_file(root / "src/dio_bench_windy_bridge/windy_bridge_fall.pl")
+    assert pack.labels == {"fall": -1.0} and pack.keys == {("move", 1), ("room", 2)}
+    assert 'name="windy-bridge-small"' in (root / "src/dio_bench_windy_bridge/scenarios.py") \
+        .read_text()
+
+
+@pytest.mark.parametrize("name, expect", [
+    ("Bridge", "invalid name 'Bridge'"),
+    ("my_env", "invalid name 'my_env'"),
+    ("2fast", "invalid name '2fast'"),
+    ("gridworld", "a scenario family 'gridworld' is already registered"),
+])
+def test_bad_names(tmp_path, name, expect):
+    with pytest.raises(DioError, match=expect):
+        scaffold(name, tmp_path / "x")
+
+
+def test_refuses_a_directory_in_use(tmp_path):
+    (tmp_path / "used").mkdir()
+    (tmp_path / "used" / "keep.txt").write_text("mine")
+    with pytest.raises(DioError, match="already exists and is not an empty directory"):
+        scaffold("bridge", tmp_path / "used")
+    assert (tmp_path / "used" / "keep.txt").read_text() == "mine"
+    proc = subprocess.run([sys.executable, "-m", "dio_bench.cli", "new", "Bad!"],
+                          capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1, proc.stderr
+
+
+def test_generated_tests_pass_as_generated(tmp_path):
+    root = scaffold("bridge", tmp_path / "bridge")
+    env = {**os.environ, "PYTHONPATH": str(root / "src")}
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"],
+                          capture_output=True, text=True, timeout=600, cwd=root, env=env)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
+    assert "11 passed" in proc.stdout
+
+
+def _venv(path: Path) -> Path:
+    """A virtualenv that sees this one's packages (torch, dio-bench ...), without copying them.
+
+    ``--system-site-packages`` exposes the *base* interpreter's site-packages, not those of the
+    virtualenv it was created from, so a ``.pth`` file adds this one's as a site directory
+    (which also runs its ``.pth`` files: dio-bench's editable install)."""
+    subprocess.run([sys.executable, "-m", "venv", "--system-site-packages", "--without-pip",
+                    str(path)], check=True, timeout=300)
+    python = path / "bin" / "python"
+    site = subprocess.run([str(python), "-c", "import sysconfig; "
+                           "print(sysconfig.get_paths()['purelib'])"], capture_output=True,
+                          text=True, check=True).stdout.strip()
+    parent = sysconfig.get_paths()["purelib"]
+    Path(site, "_dio_bench_parent.pth").write_text(f"import site; site.addsitedir({parent!r})\n")
+    return python
+
+
+@pytest.mark.slow
+def test_installed_plugin_is_listed_checked_and_run(tmp_path):
+    root = scaffold("bridge", tmp_path / "bridge")
+    python = _venv(tmp_path / "venv")
+
+    def cli(*args: str) -> subprocess.CompletedProcess:
+        proc = subprocess.run([str(python), "-m", "dio_bench.cli", *args], capture_output=True,
+                              text=True, timeout=600, cwd=tmp_path)
+        assert proc.returncode == 0, proc.stderr[-3000:]
+        return proc
+
+    subprocess.run([str(python), "-m", "pip", "install", "-q", "--no-deps",
+                    "--no-build-isolation", "-e", str(root)], check=True, timeout=600)
+    assert "bridge-small" in cli("list").stdout
+    assert "8 of 8 checks passed" in cli("check", "--scenario", "bridge-small").stdout
+    out = cli("check", str(root / "src/dio_bench_bridge/bridge_fall.pl"), "--scenario",
+              "bridge-small", "--plot", str(tmp_path / "fall.png")).stdout
+    assert "fall: calibrated" in out and (tmp_path / "fall.png").exists()
+    store = tmp_path / "r.sqlite"
+    cli("run", "bridge-small", "--budget", "smoke", "--frames", "1024", "--deploy-episodes", "2",
+        "--seeds", "1", "--results", str(store), "--leaderboards", str(tmp_path / "lb"),
+        "--no-progress")
+    cli("leaderboard", "--results", str(store), "--out", str(tmp_path / "board"))
+    table = (tmp_path / "board" / "bridge-small.smoke.md").read_text()
+    assert "bridge_fall.pl" in table and "| none |" in table
+
+
+WALKTHROUGH = Path(__file__).resolve().parents[1] / "docs" / "adding-a-scenario.md"
+
+
+def walkthrough_files(doc: str) -> dict[str, str]:
+    """The files docs/adding-a-scenario.md shows: each under a bold `path` line."""
+    return dict(re.findall(r"\*\*`([^`]+)`\*\*\n\n```[a-z]*\n(.*?)```\n", doc, re.S))
+
+
+@pytest.mark.slow
+def test_walkthrough_files_pass_their_own_tests(tmp_path):
+    """The slippery LavaGap package, copied out of the walk-through, passes its tests."""
+    files = walkthrough_files(WALKTHROUGH.read_text())
+    assert {"pyproject.toml", "src/dio_lavagap/env.py", "src/dio_lavagap/adapter.py",
+            "src/dio_lavagap/lava_fall.pl", "src/dio_lavagap/scenarios.py",
+            "tests/test_lavagap.py"} <= set(files)
+    root = tmp_path / "dio-lavagap"
+    for rel, text in files.items():
+        (root / rel).parent.mkdir(parents=True, exist_ok=True)
+        (root / rel).write_text(text)
+    env = {**os.environ, "PYTHONPATH": str(root / "src")}
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider"],
+                          capture_output=True, text=True, timeout=600, cwd=root, env=env)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
+    assert "3 passed" in proc.stdout
