@@ -177,6 +177,10 @@ def findings(comps: pd.DataFrame) -> list[str]:
                 continue
             sig = rows[rows["p_holm"] < ALPHA]
             title = rows["title"].iloc[0]
+            if rows["p_holm"].isna().all():
+                out.append(f"`{method}` ({rules}): {title} not tested against `none` "
+                           f"(fewer than 2 paired seeds).")
+                continue
             if sig.empty:
                 best = rows.loc[rows["p_holm"].fillna(1).idxmin()]
                 out.append(f"`{method}` ({rules}): no β separates {title} from `none` "
