@@ -173,8 +173,7 @@ def replay(trial_id: str, results: str | Path | None = None, out: str | Path = "
                        f"deployed by its own hook (multi-agent)")
     model = load_model(spec, model_path)
     oracle = Oracle.from_file(_rules(spec, scenario), trusted=bool(spec.get("trusted_rules")))
-    # pygame (highway-env's renderer) draws off-screen; no display or sound device needed
-    os.environ.setdefault("SDL_VIDEODRIVER", "dummy")
+    # no sound device needed (pygame, highway-env's renderer, opens one otherwise)
     os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
     try:
         env = scenario.env(render_mode="rgb_array")

@@ -73,3 +73,26 @@ def test_replay_bad_input_is_one_line(store, tmp_path):
     copy.write_bytes(store.read_bytes())  # the rows without the models beside them
     assert "has no saved model" in one_line_error(
         run_cli("replay", trial_id, "--results", str(copy)))
+
+
+@pytest.mark.slow
+def test_highway_replay_draws_the_road(tmp_path):
+    """Frames of a highway trial show the road, not a black window (SDL's dummy video driver
+    gave black frames once)."""
+    import numpy as np
+
+    path = tmp_path / "h.sqlite"
+    proc = run_cli("run", "highway-intermediate", "--budget", "smoke", "--seeds", "1",
+                   "--alphas", "0", "--results", str(path), "--leaderboards",
+                   str(tmp_path / "lb"), "--no-progress", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    [trial_id] = Store(path).trials()["trial_id"]
+    out = tmp_path / "h.gif"
+    proc = run_cli("replay", trial_id, "--results", str(path), "--out", str(out),
+                   "--episodes", "1", cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    gif = Image.open(out)
+    assert gif.n_frames > 1
+    gif.seek(1)
+    road = np.asarray(gif.convert("RGB"))[:100]  # above the caption
+    assert road.mean() > 30 and road.std() > 5
