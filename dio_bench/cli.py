@@ -175,6 +175,7 @@ def _frame(store, export: str | None, ids: set[str] | None = None):
 
 def cmd_run(args) -> int:
     from dio_bench.algorithms import parse_overrides
+    from dio_bench.export import atomic_write
     from dio_bench.harness.executors import Sweep
     from dio_bench.harness.plan import PAPER_ALPHAS, plan
     from dio_bench.harness.progress import Progress
@@ -206,9 +207,7 @@ def cmd_run(args) -> int:
     df = _frame(store, args.export, {s.trial_id for s in specs})
     out = Path(args.leaderboards)
     for (name, budget), g in df.groupby(["name", "budget"], sort=True):
-        from dio_bench.export import atomic_write
-
-        text, flat = page(f"{name} — {budget} budget", g)
+        text, _ = page(f"{name} — {budget} budget", g)
         atomic_write(out / f"{name}.{budget}.md", text)
         print(text)
     if sweep.failed:

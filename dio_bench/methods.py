@@ -55,6 +55,8 @@ class Method(ABC):
     weighted = True
     #: does it want a learner that masks actions (where the algorithm has one)?
     masking = False
+    #: the threshold of a method planned per tau, when ``--tau`` is not given
+    default_tau: float | None = None
 
     def rules(self, scenario: Scenario, override: Path | None) -> Path | None:
         """The rule pack this method reads (its content hash enters the trial id)."""
@@ -140,8 +142,7 @@ class ShieldMethod(Method):
     queries_oracle = True
     weighted = False
     masking = True
-    #: the threshold when ``--tau`` is not given
-    DEFAULT_TAU = 0.1
+    default_tau = 0.1
 
     def wrap(self, venv, ctx):
         from dio_bench.shaping import VecRealisedPenalty

@@ -112,7 +112,7 @@ def plan(name: str, *, alphas: Sequence[float] | None = None,
                 if m.weighted:
                     cells += [(m.name, w, None) for w in weights if w > 0]
                 else:  # the shield: one arm per threshold, no reward weight
-                    cells += [(m.name, 0.0, float(t)) for t in taus or (m.DEFAULT_TAU,)]
+                    cells += [(m.name, 0.0, float(t)) for t in taus or (m.default_tau,)]
             for method, alpha, tau in cells:
                 path, sha = packs.get(method, (None, ""))
                 for seed in range(seeds if seeds is not None else b.seeds):

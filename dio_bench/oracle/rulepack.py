@@ -40,7 +40,7 @@ from problog.program import PrologString
 from dio_bench.errors import DioError, RulePackError
 from dio_bench.oracle import bounded
 from dio_bench.oracle.bounded import LimitExceeded, Limits, WorkerError
-from dio_bench.oracle.safety import check_untrusted
+from dio_bench.oracle.safety import check_untrusted, subterms
 
 #: includes may nest this deep (a pack including a file including a file ... )
 MAX_INCLUDE_DEPTH = 8
@@ -236,7 +236,7 @@ def _expand(text: str, source: str, include_dir: str | Path | None, chain: list[
     for clause in clauses:
         directive = (isinstance(clause, Clause) and isinstance(clause.head, Term)
                      and clause.head.functor == "_directive")
-        for term in _terms(clause):
+        for term in subterms(clause):
             if term.functor != "dio_include":
                 continue
             line = _line_of(program, term) or _line_of(program, clause)
@@ -301,21 +301,6 @@ def _resolve_include(name: str, source: str, line: int, include_dir: str | Path 
     if len(chain) >= MAX_INCLUDE_DEPTH:
         fail(f"includes nest deeper than {MAX_INCLUDE_DEPTH} files")
     return path, real
-
-
-def _terms(term: object) -> Iterator[Term]:
-    """Every compound or atom (not variables, not numbers) in a clause."""
-    stack = [term]
-    while stack:
-        t = stack.pop()
-        if isinstance(t, AnnotatedDisjunction):
-            stack.extend(t.heads)
-            stack.append(t.body)
-        elif isinstance(t, Clause):
-            stack.extend((t.head, t.body))
-        elif isinstance(t, Term) and not isinstance(t, (Var, Constant)):
-            yield t
-            stack.extend(t.args)
 
 
 def _disjuncts(clause: object) -> list[Term] | None:
@@ -385,15 +370,7 @@ _DYNAMIC_GOALS = {("call", n) for n in range(1, 9)} | {
 
 def _collect(term: object, out: set[tuple[str, int]]) -> None:
     """Every (functor, arity) occurring anywhere in a clause (heads, bodies, arguments)."""
-    stack = [term]
-    while stack:
-        t = stack.pop()
-        if isinstance(t, AnnotatedDisjunction):
-            stack.extend(t.heads)
-            stack.append(t.body)
-        elif isinstance(t, Term) and not isinstance(t, (Var, Constant)):
-            out.add((str(t.functor), t.arity))
-            stack.extend(t.args)
+    out.update((str(t.functor), t.arity) for t in subterms(term))
 
 
 def _input_guards(sigs: set[tuple[str, int]]) -> str:

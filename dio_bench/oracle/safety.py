@@ -140,7 +140,7 @@ def allowed_library(filename: object) -> bool:
 # ------------------------------------------------------------------ static check
 def refused_goals(clause: object) -> Iterator[tuple[Term, str]]:
     """(term, reason) for every refused built-in in a clause (see the module docstring)."""
-    for term in _subterms(clause):
+    for term in subterms(clause):
         sig = (str(term.functor), term.arity)
         if sig in CODE_LOADING:
             if sig[0] == "use_module" and allowed_library(term.args[0]):
@@ -159,7 +159,8 @@ def refused_goals(clause: object) -> Iterator[tuple[Term, str]]:
             yield goal, _refusal(*sig) + "|standard"
 
 
-def _subterms(term: object) -> Iterator[Term]:
+def subterms(term: object) -> Iterator[Term]:
+    """Every compound or atom (not variables, not numbers) in a clause, heads and bodies."""
     stack = [term]
     while stack:
         t = stack.pop()
