@@ -163,6 +163,32 @@ def comparisons_markdown(comps: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
+def best_arms_markdown(cells: pd.DataFrame, comps: pd.DataFrame) -> str:
+    """Each method at its best weight (or tau) — the fewest training failures (IQM) — against
+    `none`. The best weight is picked on the same seeds it is then compared on, so its
+    differences are optimistic; the Holm p-values of the full comparison table are the test."""
+    rows = []
+    for (method, rules), g in cells[cells["method"] != "none"].groupby(["method", "rules"]):
+        best = min(g.itertuples(), key=lambda r: (np.inf if np.isnan(r.train_failure.point)
+                                                  else r.train_failure.point))
+        c = comps[(comps["method"] == method) & (comps["rules"] == rules)
+                  & (comps["alpha"] == best.alpha) & (comps["baseline"] == "none")]
+        c = c[c["tau"].isna()] if pd.isna(best.tau) else c[c["tau"] == best.tau]
+        by = {r["metric"]: r for _, r in c.iterrows()}
+        if not by:
+            continue
+        arm = _arm({"method": method, "tau": best.tau})
+        weight = f"τ = {best.tau:g}" if not pd.isna(best.tau) else f"β = {best.beta:g}"
+        cell = lambda m, fmt: by[m]["diff"].cell(fmt) if m in by else "–"
+        rows.append(f"| {arm} | {rules or '–'} | {weight} | "
+                    f"{cell('train_failure', '{:+.0f}')} | {cell('deploy_success', '{:+.3f}')} |")
+    if not rows:
+        return ""
+    head = ["method", "rules", "best weight", "train failures @100% − none",
+            "deploy success − none"]
+    return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head), *rows])
+
+
 def findings(comps: pd.DataFrame) -> list[str]:
     """Sentences that the comparisons decide, each with the number that decides it."""
     out = []

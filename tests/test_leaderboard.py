@@ -1,0 +1,42 @@
+"""Leaderboard sections from synthetic export rows: arms, paired comparisons, best weights."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from dio_bench import export
+from dio_bench.report.leaderboard import best_arms_markdown, findings, section
+
+
+def rows():
+    rng = np.random.default_rng(0)
+    out = []
+    # none: ~1000 failures; dio at beta 1: ~900; dio at beta 10: ~500 (clearly fewer)
+    for method, alpha, beta, mean in (("none", 0.0, 0.0, 1000), ("dio", 64.0, 1.0, 900),
+                                      ("dio", 640.0, 10.0, 500)):
+        for seed in range(8):
+            f = int(mean + rng.normal(0, 30))
+            out.append({"trial_id": f"{method}{alpha}-{seed}", "name": "g", "scenario": "g",
+                        "method": method, "algo": "ppo", "alpha": alpha, "beta": beta,
+                        "seed": seed, "budget": "full", "frames": 1000, "frames_trained": 1000,
+                        "rules": "" if method == "none" else "p.pl", "hyperparams": "{}",
+                        "train_failure": f, "train_failures_p25": f // 4,
+                        "train_failures_p50": f // 2, "deploy_success": 0.8,
+                        "convergence": "converged"})
+    return export.frame(out)
+
+
+def test_cells_comparisons_and_best_weight():
+    cells, comps = section(rows())
+    assert list(cells["method"]) == ["none", "dio", "dio"] and set(cells["seeds"]) == {8}
+    assert all(c.n == 8 for c in cells["train_failure"])
+    fail = comps[comps["metric"] == "train_failure"].set_index("beta")
+    assert fail.loc[10.0, "diff"].point < -400 and fail.loc[10.0, "p_holm"] < 0.05
+    # Holm: every p of the section is adjusted as one family
+    assert (comps["p_holm"].dropna() >= comps["p"].dropna()).all()
+    best = best_arms_markdown(cells, comps)
+    assert "| dio | p.pl | β = 10 |" in best
+    said = " ".join(findings(comps))
+    assert "at β = 10: train failures @100% fewer than `none`" in said
+    # identical deployment everywhere: nothing separates, and the page says so
+    assert "no β separates deploy success from `none`" in said
