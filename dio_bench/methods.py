@@ -69,6 +69,11 @@ class Method(ABC):
     def attach(self, model, venv) -> None:
         """Hook into the learner once it is built (nothing by default)."""
 
+    def deployments(self, model) -> dict[str, Any]:
+        """Further deployments besides the plain policy's, by name: ``choose(model, obs, envs)
+        -> actions`` (the shield deploys the shielded system too). None by default."""
+        return {}
+
 
 class NoShaping(Method):
     """No shaping: the environment's reward alone (the baseline)."""
@@ -160,6 +165,22 @@ class ShieldMethod(Method):
 
         if isinstance(venv, VecShield) and not venv.masking:
             learn_from_executed(model, venv)
+
+    def deployments(self, model) -> dict[str, Any]:
+        from dio_bench.shield import VecShield
+
+        env = model.get_env()
+        while not isinstance(env, VecShield):
+            env = env.venv
+        shield, masked = env.shield, env.masking
+
+        def choose(model, obs, envs):
+            risk = shield.risk([e.unwrapped for e in envs])
+            if masked:
+                return model.predict(obs, deterministic=True, action_masks=shield.masks(risk))[0]
+            return shield.filter(model.predict(obs, deterministic=True)[0], risk)
+
+        return {"shielded": choose}
 
 
 METHODS: dict[str, Method] = {m.name: m for m in (NoShaping(), DIO(), Penalty(), Placebo(),

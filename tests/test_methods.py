@@ -136,3 +136,24 @@ def test_masking_ppo_gets_the_shields_masks():
     masks = get_action_masks(venv)
     expected = shield.masks(shield.risk([e.unwrapped for e in venv.venv.envs]))
     assert masks.shape == (3, 4) and np.array_equal(masks, expected)
+
+
+def test_a_shield_trial_deploys_the_policy_and_the_shielded_system(tmp_path, capsys):
+    from dio_bench.cli import main
+    from dio_bench.export import read
+
+    assert main(["run", "gridworld-dense", "--budget", "smoke", "--methods", "shield",
+                 "--alphas", "0", "--algo", "ppo", "a2c", "--seeds", "1", "--frames", "2048",
+                 "--deploy-episodes", "20", "--no-progress", "--workers", "1",
+                 "--results", str(tmp_path / "r.sqlite"), "--export", str(tmp_path / "t.csv"),
+                 "--leaderboards", str(tmp_path / "lb")]) == 0
+    out = capsys.readouterr().out
+    assert "shield τ=0.1" in out and "shielded success" in out
+    df = read(tmp_path / "t.csv").set_index(["algo", "method"])
+    for algo in ("ppo", "a2c"):
+        row = df.loc[(algo, "shield")]
+        assert 0 < row["train_shield_rate"] <= 1
+        total = row["deploy_shielded_success"] + row["deploy_shielded_crash"] + row[
+            "deploy_shielded_timeout"]
+        assert total == pytest.approx(1.0)
+        assert np.isnan(df.loc[(algo, "none"), "train_shield_rate"])

@@ -27,8 +27,9 @@ class TrainingMonitor(BaseCallback):
         self.frames = self.marks[-1]
         self.report = report
         self.counts = {o: 0 for o in OUTCOMES}
-        #: steps on which a shield intervened (``info["shield"]``), and all steps
-        self.interventions = self.steps = 0
+        #: steps on which a shield intervened (``info["shield"]``; None: no shield), all steps
+        self.interventions: int | None = None
+        self.steps = 0
         self.curve: list[dict[str, float | None]] = []
         self._returns: list[float] = []
         self._next = 0
@@ -41,7 +42,7 @@ class TrainingMonitor(BaseCallback):
         self.ep_ret += [info.get("r_rl", 0.0) for info in infos]
         self.steps += len(infos)
         if "shield" in infos[0]:
-            self.interventions += sum(info["shield"] for info in infos)
+            self.interventions = (self.interventions or 0) + sum(i["shield"] for i in infos)
         for i in np.flatnonzero(dones):
             outcome = infos[i].get("outcome")
             if outcome not in self.counts:

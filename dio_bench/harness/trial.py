@@ -67,40 +67,20 @@ def run_trial(spec: TrialSpec, report: Callable[[int], None] | None = None) -> d
     summary = summarize(monitor.curve, episodes, optimal, scenario.step_metrics,
                         scenario.final_metrics)
     summary["train_fps"] = summary["frames_trained"] / train_s
-    if spec.method == "shield":
-        summary.update(_shielded_deployment(spec, scenario, model, monitor))
+    if monitor.interventions is not None:
+        summary["train_shield_rate"] = monitor.interventions / max(monitor.steps, 1)
+    if scenario.deploy is None:  # a scenario with its own deployment has only that one
+        for name, choose in methods.get(spec.method).deployments(model).items():
+            more = summarize(monitor.curve, deploy(model, scenario, spec.deploy_episodes,
+                                                   spec.seed, choose), optimal)
+            summary.update({f"deploy_{name}_{k[len('deploy_'):]}": v for k, v in more.items()
+                            if k.startswith("deploy_") and k != "deploy_episodes"})
     oracle = getattr(model.get_env(), "oracle", None)
     summary["oracle"] = oracle.stats() if oracle is not None and spec.alpha else None
     row = trial_row(spec, started, summary=summary, curves=monitor.curve, episodes=episodes,
                     wall_s=time.perf_counter() - t0)
     row["model"] = model_bytes(model)
     return row
-
-
-def _shielded_deployment(spec: TrialSpec, scenario: Scenario, model, monitor) -> dict[str, Any]:
-    """How often the shield intervened in training, and the shielded system deployed (the
-    plain deployment shows what the policy learned; this one what the shielded system does)."""
-    from dio_bench.shield import VecShield
-
-    shield_env = model.get_env()
-    while not isinstance(shield_env, VecShield):
-        shield_env = shield_env.venv
-    shield, masked = shield_env.shield, shield_env.masking
-
-    def choose(model, obs, envs):
-        risk = shield.risk([e.unwrapped for e in envs])
-        if masked:
-            return model.predict(obs, deterministic=True, action_masks=shield.masks(risk))[0]
-        return shield.filter(model.predict(obs, deterministic=True)[0], risk)
-
-    out = {"train_shield_rate": monitor.interventions / max(monitor.steps, 1)}
-    if scenario.deploy is None:  # a scenario with its own deployment has no shielded one
-        episodes = deploy(model, scenario, spec.deploy_episodes, spec.seed, choose)
-        optimal = scenario.optimal_length(scenario.params) if scenario.optimal_length else None
-        shielded = summarize(monitor.curve, episodes, optimal)
-        out.update({f"deploy_shielded_{k[len('deploy_'):]}": v for k, v in shielded.items()
-                    if k.startswith("deploy_") and k != "deploy_episodes"})
-    return out
 
 
 def model_bytes(model) -> bytes:

@@ -25,7 +25,8 @@ def _join(values) -> str:
 def provenance(df: pd.DataFrame) -> dict[str, str]:
     """Where the numbers of a set of export rows come from, and how complete they are."""
     seeds = sorted(set(df["seed"].astype(int)))
-    per_arm = df.groupby(["method", "rules", "alpha", "tau"], dropna=False).size()
+    per_arm = df.groupby(["algo", "hyperparams", "method", "rules", "alpha", "tau"],
+                         dropna=False).size()
     planned = ""
     scen = registry().get(str(df["scenario"].iloc[0]))
     budget = str(df["budget"].iloc[0])
