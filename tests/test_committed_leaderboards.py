@@ -1,0 +1,22 @@
+"""The committed leaderboards are what the committed export regenerates, byte for byte."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from dio_bench.cli import main
+
+ROOT = Path(__file__).resolve().parent.parent
+EXPORT = ROOT / "leaderboards" / "trials.csv"
+
+
+@pytest.mark.skipif(not EXPORT.exists(), reason="no committed export in this checkout")
+def test_leaderboards_regenerate_from_trials_csv(tmp_path, capsys):
+    assert main(["leaderboard", "--from", str(EXPORT), "--out", str(tmp_path)]) == 0
+    capsys.readouterr()
+    pages = sorted(p.name for p in (ROOT / "leaderboards").glob("*.md"))
+    assert pages == sorted(p.name for p in tmp_path.glob("*.md"))
+    for name in pages + sorted(p.name for p in tmp_path.glob("*.csv")):
+        assert (tmp_path / name).read_bytes() == (ROOT / "leaderboards" / name).read_bytes(), name
