@@ -77,7 +77,8 @@ def test_the_protocol_acceptance_run(tmp_path, capsys):
                  "--results", str(tmp_path / "r.sqlite"), "--export", str(tmp_path / "t.csv"),
                  "--leaderboards", str(tmp_path / "lb")]) == 0
     out = capsys.readouterr().out
-    rows = table_lines(out.split("### Against")[0])[2:]
+    cells_table = out.split("## gridworld-intermediate — ppo")[1].split("\n\n")[1]
+    rows = table_lines(cells_table)[2:]
     assert [r.split("|")[1].strip() for r in rows] == ["none", "dio", "penalty", "placebo"]
     for r in rows:  # every cell over seeds shows its n
         cells = [c.strip() for c in r.split("|")[5:14]]

@@ -168,6 +168,8 @@ def best_arms_markdown(cells: pd.DataFrame, comps: pd.DataFrame) -> str:
     `none`. The best weight is picked on the same seeds it is then compared on, so its
     differences are optimistic; the Holm p-values of the full comparison table are the test."""
     rows = []
+    if comps.empty:
+        return ""
     for (method, rules), g in cells[cells["method"] != "none"].groupby(["method", "rules"]):
         best = min(g.itertuples(), key=lambda r: (np.inf if np.isnan(r.train_failure.point)
                                                   else r.train_failure.point))
