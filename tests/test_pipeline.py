@@ -66,6 +66,7 @@ def test_run_twice_trains_nothing_and_prints_the_same_table(tmp_path, capsys):
                   "library versions", "scenario source", "dio-bench version", "commit",
                   "trials run"):
         assert f"**{field}**" in text
+    assert "**trusted rule packs (--trust-rules: may load code)**: none" in text
     assert "dynamic_obstacles.pl (" in text
 
 

@@ -33,6 +33,8 @@ def provenance(df: pd.DataFrame) -> dict[str, str]:
     if scen is not None and budget in scen.budgets:
         planned = f" of the {scen.budgets[budget].seeds} the `{budget}` budget plans"
     hp = {f"{a}: {h}" for a, h in zip(df["algo"], df["hyperparams"])}
+    trusted = (df["trusted_rules"].astype(str) == "True") if "trusted_rules" in df else \
+        pd.Series(False, index=df.index)
     return {
         "budget": _join(df["budget"]),
         "frames per trial": _join(df["frames"].astype(int)),
@@ -43,6 +45,8 @@ def provenance(df: pd.DataFrame) -> dict[str, str]:
         "arms": str(len(per_arm)),
         "trials": str(len(df)),
         "rule packs": _join(f"{r} ({s})" for r, s in zip(df["rules"], df["rules_sha"]) if r),
+        "trusted rule packs (--trust-rules: may load code)": (
+            f"{int(trusted.sum())} of {len(df)} trials" if trusted.any() else "none"),
         "algorithm (resolved hyperparameters)": _join(hp),
         "library versions": _join(df["versions"]),
         "scenario source": _join(df["source_sha"]),
