@@ -77,6 +77,9 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--export", default=None, metavar="CSV",
                    help="grow this export as trials finish; trials already in it are skipped")
     r.add_argument("--leaderboards", default="leaderboards", help="where tables are written")
+    r.add_argument("--tensorboard", default=None, metavar="DIR",
+                   help="log each trial's training curves here (SB3's TensorBoard logger; "
+                   "environment and shaped return apart)")
     r.add_argument("--no-progress", action="store_true", help="no progress display")
 
     e = sub.add_parser("export", help="write a store's finished trials as a compact CSV")
@@ -122,6 +125,20 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--episodes", type=int, default=1, help="deployment episodes (default 1)")
     rp.add_argument("--max-steps", type=int, default=500,
                     help="steps drawn per episode at most (default 500)")
+
+    ni = sub.add_parser("nightly", help="every family at the nightly budget on a fresh store, "
+                        "checked against the committed nightly leaderboard and benchmarks")
+    ni.add_argument("--out", default="nightly", help="a new or empty directory (default nightly)")
+    ni.add_argument("--baseline", default="leaderboards/nightly",
+                    help="the committed nightly leaderboard (default leaderboards/nightly)")
+    ni.add_argument("--bench-baseline", default="benchmarks/baseline/oracle.json",
+                    help="the committed oracle benchmarks (pytest-benchmark JSON)")
+    ni.add_argument("--only", choices=["runs", "bench"], default=None,
+                    help="only the scenario runs, or only the oracle benchmarks")
+    ni.add_argument("--update-baseline", action="store_true",
+                    help="record tonight's results and benchmarks as the baselines")
+    ni.add_argument("--workers", type=int, default=None, help="parallel trials (default: cores)")
+    ni.add_argument("--no-progress", action="store_true", help="no progress display")
 
     b = sub.add_parser("bench", help="oracle engine speed, or training frames/s at alpha 0 vs 1")
     b.add_argument("--training", metavar="SCENARIO", default=None)
@@ -184,6 +201,12 @@ def cmd_run(args) -> int:
 
     if args.workers is not None and args.workers < 1:
         raise DioError(f"--workers must be >= 1, got {args.workers}")
+    if args.tensorboard is not None:
+        try:
+            import tensorboard  # noqa: F401 - SB3 logs through it
+        except ImportError:
+            raise DioError("--tensorboard needs the tensorboard package: "
+                           "pip install 'dio-bench[tensorboard]'") from None
     alphas = args.alphas
     if alphas is not None and "paper" in alphas:
         if len(alphas) > 1:
@@ -198,7 +221,8 @@ def cmd_run(args) -> int:
     store = Store(args.results)
     progress = Progress(enabled=not args.no_progress)
     try:
-        sweep = Sweep(store, specs, progress, export=args.export).run(
+        sweep = Sweep(store, specs, progress, export=args.export,
+                      tensorboard=args.tensorboard).run(
             args.executor, args.workers, args.address)
     finally:
         progress.close()
@@ -258,6 +282,22 @@ def cmd_bench(args) -> int:
     else:
         print(bench_engines(args.states))
     return 0
+
+
+def cmd_nightly(args) -> int:
+    from dio_bench.nightly import nightly
+
+    if args.workers is not None and args.workers < 1:
+        raise DioError(f"--workers must be >= 1, got {args.workers}")
+    found = nightly(args.out, baseline=args.baseline, bench_baseline=args.bench_baseline,
+                    workers=args.workers, only=args.only, update_baseline=args.update_baseline,
+                    progress=not args.no_progress)
+    for line in found.notes:
+        print(f"nightly: {line}")
+    for line in found.problems:
+        print(f"nightly: REGRESSION: {line}")
+    print(f"nightly: {'FAILED, ' + str(len(found.problems)) + ' regression(s)' if found.problems else 'passed'}")
+    return 1 if found.problems else 0
 
 
 def cmd_check(args) -> int:
@@ -325,7 +365,7 @@ def cmd_replay(args) -> int:
 
 COMMANDS = {"list": cmd_list, "run": cmd_run, "export": cmd_export,
             "leaderboard": cmd_leaderboard, "bench": cmd_bench,
-            "check": cmd_check, "new": cmd_new, "replay": cmd_replay}
+            "check": cmd_check, "nightly": cmd_nightly, "new": cmd_new, "replay": cmd_replay}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -171,10 +171,31 @@ def test_leaderboard_command_regenerates_tables_and_figures(tmp_path, capsys):
                 == (out / f"{name}.nightly.md").read_bytes())
 
 
+def test_tensorboard_logs_env_and_shaped_return_apart_and_changes_nothing(tmp_path, capsys):
+    from tensorboard.backend.event_processing.event_accumulator import EventAccumulator
+
+    args = ["gridworld-intermediate", "--alphas", "16"]
+    assert run(tmp_path, *args, results="plain.sqlite") == 0
+    assert run(tmp_path, *args, "--tensorboard", str(tmp_path / "tb"), results="tb.sqlite") == 0
+    capsys.readouterr()
+    assert_same_numbers(Store(tmp_path / "plain.sqlite"), Store(tmp_path / "tb.sqlite"))
+    (run_dir,) = [p for p in (tmp_path / "tb").iterdir() if p.is_dir()]
+    assert run_dir.name.startswith("gridworld-intermediate_ppo_dio_β=0.25_seed=0_")
+    events = EventAccumulator(str(run_dir))
+    events.Reload()
+    tags = set(events.Tags()["scalars"])
+    assert {"dio/env_return", "dio/shaped_return", "dio/shaping_return",
+            "dio/failure_rate"} <= tags
+    env = [e.value for e in events.Scalars("dio/env_return")]
+    shaped = [e.value for e in events.Scalars("dio/shaped_return")]
+    # DIO's term is a penalty for risky actions: the learner's return is below the env's
+    assert len(env) == len(shaped) >= 1 and all(s < e for s, e in zip(shaped, env))
+
+
 def test_a_failing_trial_is_recorded_and_retried(tmp_path, capsys, monkeypatch):
     from dio_bench.harness import trial
 
-    def boom(spec, report=None):
+    def boom(spec, report=None, tensorboard=None):
         raise RuntimeError("simulated crash")
 
     monkeypatch.setattr("dio_bench.harness.executors.run_trial", boom)

@@ -1,5 +1,6 @@
-# Nightly (and on demand): .ci/nightly at the reduced budget, with its leaderboards, export and
-# benchmark JSON kept as artifacts.
+# Nightly (and on demand): .ci/nightly, i.e. `dio-bench nightly` on a fresh store; it fails on a
+# regression against the committed baselines. Its leaderboards, export and benchmark JSON are
+# kept as artifacts, pass or fail.
 name: nightly
 on:
   schedule:

@@ -59,28 +59,31 @@ def available_cores() -> int:
         return os.cpu_count() or 1
 
 
-def execute(spec: TrialSpec, report: Callable[[int], None] | None = None) -> dict[str, Any]:
+def execute(spec: TrialSpec, report: Callable[[int], None] | None = None,
+            tensorboard: str | None = None) -> dict[str, Any]:
     """Run one trial; any exception becomes a failed row instead of stopping the sweep."""
     try:
-        return run_trial(spec, report)
+        return run_trial(spec, report, tensorboard)
     except Exception as err:  # noqa: BLE001 - recorded, shown, retried on the next run
         return _failed_row(spec, err)
 
 
-def _pool_worker(spec: TrialSpec, progress_q=None) -> dict[str, Any]:
+def _pool_worker(spec: TrialSpec, progress_q=None, tensorboard: str | None = None) -> dict[str, Any]:
     """One trial in a pool worker; progress goes to ``progress_q`` (or the worker's pipe to
     the driver, set up by :func:`_pool_init`)."""
     progress_q = progress_q if progress_q is not None else _WORKER_PROGRESS
     report = (lambda frames: progress_q.put((spec.trial_id, frames))) if progress_q else None
-    return execute(spec, report)
+    return execute(spec, report, tensorboard)
 
 
 class Sweep:
-    """Runs the pending trials of a plan and writes each finished one to the store."""
+    """Runs the pending trials of a plan and writes each finished one to the store
+    (``tensorboard``: a directory for each trial's training curves, see :func:`run_trial`)."""
 
     def __init__(self, store: Store, specs: Sequence[TrialSpec], progress=None,
-                 export: str | Path | None = None):
+                 export: str | Path | None = None, tensorboard: str | Path | None = None):
         self.store = store
+        self.tensorboard = str(tensorboard) if tensorboard is not None else None
         self.specs = list(specs)
         self.export = Path(export) if export is not None else None
         # done in the store, or in the export a sweep grows (a later session resumes from it)
@@ -122,7 +125,7 @@ class Sweep:
                 if self.progress:
                     self.progress.begin(spec)
                 report = (lambda f, s=spec: self.progress.update(s.trial_id, f)) if self.progress else None
-                self._finish(execute(spec, report))
+                self._finish(execute(spec, report, self.tensorboard))
         else:
             self._run_pool(min(workers, len(self.pending)))
         return self
@@ -139,7 +142,7 @@ class Sweep:
         try:
             futures = {}
             for spec in self.pending:
-                futures[pool.submit(_pool_worker, spec)] = spec
+                futures[pool.submit(_pool_worker, spec, None, self.tensorboard)] = spec
             started: set[str] = set()
             while futures:
                 done, _ = wait(futures, timeout=0.25, return_when=FIRST_COMPLETED)
@@ -201,7 +204,7 @@ class Sweep:
 
     def _run_ray_tasks(self, ray) -> None:
         remote = ray.remote(num_cpus=1, max_retries=2)(execute)
-        refs = {remote.remote(spec): spec for spec in self.pending}
+        refs = {remote.remote(spec, None, self.tensorboard): spec for spec in self.pending}
         for spec in self.pending:
             if self.progress:
                 self.progress.begin(spec)

@@ -65,3 +65,45 @@ class TrainingMonitor(BaseCallback):
         self._returns = []
         if self.report:
             self.report(frames)
+
+
+class RewardLogger(BaseCallback):
+    """Training curves for TensorBoard (``run --tensorboard``): per finished episode, the
+    environment's return (``info["r_rl"]``) and the return the learner was trained on (shaped),
+    apart, plus the outcome rates, recorded through SB3's logger. It only reads: a trial logged
+    or not gives the same numbers."""
+
+    def _on_training_start(self) -> None:
+        n = self.training_env.num_envs
+        self._env, self._shaped = np.zeros(n), np.zeros(n)
+        self._ended: list[tuple[float, float, str]] = []
+
+    def _on_step(self) -> bool:
+        infos, dones = self.locals["infos"], self.locals["dones"]
+        self._env += [info.get("r_rl", 0.0) for info in infos]
+        self._shaped += np.asarray(self.locals["rewards"], dtype=float).reshape(-1)
+        for i in np.flatnonzero(dones):
+            self._ended.append((float(self._env[i]), float(self._shaped[i]),
+                                infos[i].get("outcome")))
+            self._env[i] = self._shaped[i] = 0.0
+        return True
+
+    def _on_rollout_end(self) -> None:
+        self._record()
+
+    def _on_training_end(self) -> None:
+        # the budget ends training inside a rollout, before the algorithm's own dump
+        if self._record():
+            self.logger.dump(self.num_timesteps)
+
+    def _record(self) -> bool:
+        if not self._ended:
+            return False
+        env, shaped, outcomes = zip(*self._ended)
+        self.logger.record("dio/env_return", float(np.mean(env)))
+        self.logger.record("dio/shaped_return", float(np.mean(shaped)))
+        self.logger.record("dio/shaping_return", float(np.mean(shaped) - np.mean(env)))
+        for outcome in OUTCOMES:
+            self.logger.record(f"dio/{outcome}_rate", outcomes.count(outcome) / len(outcomes))
+        self._ended = []
+        return True

@@ -18,7 +18,7 @@ from typing import Any, Callable
 
 from dio_bench import __version__, algorithms, methods
 from dio_bench.harness.deploy import deploy
-from dio_bench.harness.monitor import TrainingMonitor
+from dio_bench.harness.monitor import RewardLogger, TrainingMonitor
 from dio_bench.harness.spec import TrialSpec
 from dio_bench.harness.summary import summarize
 from dio_bench.scenarios import Scenario, get
@@ -53,14 +53,27 @@ def build_model(spec: TrialSpec, scenario: Scenario):
     return model
 
 
-def run_trial(spec: TrialSpec, report: Callable[[int], None] | None = None) -> dict[str, Any]:
-    """Train and deploy one trial; returns its store row (``episodes`` included)."""
+def run_trial(spec: TrialSpec, report: Callable[[int], None] | None = None,
+              tensorboard: str | None = None) -> dict[str, Any]:
+    """Train and deploy one trial; returns its store row (``episodes`` included).
+
+    ``tensorboard``: a directory for SB3's TensorBoard logger (one run per trial, named by
+    its label and id); logging reads the training, it never changes it.
+    """
     started = datetime.now(timezone.utc)
     t0 = time.perf_counter()
     scenario = get(spec.scenario).with_params(**spec.params)
     model = build_model(spec, scenario)
     monitor = TrainingMonitor(spec.checkpoints(), report)
-    model.learn(total_timesteps=spec.frames, callback=monitor)
+    if tensorboard is None:
+        model.learn(total_timesteps=spec.frames, callback=monitor)
+    else:
+        from stable_baselines3.common.callbacks import CallbackList
+
+        model.tensorboard_log = str(tensorboard)
+        name = f"{spec.label().replace(' ', '_')}_{spec.trial_id[:8]}"
+        model.learn(total_timesteps=spec.frames, callback=CallbackList([monitor, RewardLogger()]),
+                    tb_log_name=name)
     train_s = time.perf_counter() - t0
     episodes = deploy(model, scenario, spec.deploy_episodes, spec.seed)
     optimal = scenario.optimal_length(scenario.params) if scenario.optimal_length else None

@@ -1,0 +1,208 @@
+"""The nightly: every family at its ``nightly`` budget on a fresh store, then two regression
+checks against what is committed.
+
+- **Speed**: the oracle benchmarks (``benchmarks/test_oracle_speed.py``) through
+  pytest-benchmark's ``--benchmark-compare-fail`` against ``benchmarks/baseline/oracle.json``.
+- **Results**: each arm's mean deployment success and training failure rate against the
+  committed nightly leaderboard's export (``leaderboards/nightly/trials.csv``), within
+  :data:`TOLERANCE`.
+
+A nightly never reuses results: its store and export start empty, so a change to the code
+cannot hide behind trials run before it. ``--update-baseline`` makes this night's results and
+benchmarks the committed baseline (review the diff before committing it).
+"""
+
+from __future__ import annotations
+
+import os
+import json
+import subprocess
+import sys
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from dio_bench.errors import DioError
+from dio_bench.scenarios import Scenario, families
+
+BASELINE = Path("leaderboards/nightly")
+BENCH_BASELINE = Path("benchmarks/baseline/oracle.json")
+BENCHMARKS = "benchmarks/test_oracle_speed.py"
+#: the oracle benchmarks of the speed check (the reference engine and the soak are too slow)
+BENCH_SELECT = "compiled_query or compiled_batch64"
+#: a benchmark whose median is more than this much slower than the baseline's fails
+BENCH_FAIL = "median:100%"
+#: how far an arm's mean over seeds may move (either way) from the committed nightly's
+TOLERANCE = {"deploy_success": 0.15, "train_failure_rate": 0.10}
+#: what identifies an arm across nights (trial ids change with the code; arms do not)
+ARM = ["name", "budget", "method", "algo", "alpha", "tau"]
+#: the environment variable of the slowed-oracle test hook (seconds added to every query)
+SLOW_ORACLE = "DIO_BENCH_SLOW_ORACLE"
+
+
+def representatives() -> list[Scenario]:
+    """One scenario per registered family: its ``-intermediate`` one, else its first."""
+    out = []
+    for family, scenarios in sorted(families().items()):
+        by_name = {s.name: s for s in scenarios}
+        out.append(by_name.get(f"{family}-intermediate", scenarios[0]))
+    return out
+
+
+@dataclass
+class Outcome:
+    """What a nightly found: problems fail it, notes do not."""
+
+    problems: list[str] = field(default_factory=list)
+    notes: list[str] = field(default_factory=list)
+
+
+def arm_means(df: pd.DataFrame) -> pd.DataFrame:
+    """Per arm: seeds, mean deployment success and mean training failure rate."""
+    df = df.assign(tau=df["tau"].fillna(-1.0),
+                   train_failure_rate=df["train_failure"] / df["train_episodes"].clip(lower=1))
+    return df.groupby(ARM, dropna=False).agg(
+        n=("seed", "size"), deploy_success=("deploy_success", "mean"),
+        train_failure_rate=("train_failure_rate", "mean"))
+
+
+def compare_results(current: pd.DataFrame, baseline: pd.DataFrame,
+                    tolerance: dict[str, float] = TOLERANCE) -> Outcome:
+    """Arms of ``current`` against the same arms of ``baseline`` (both export frames)."""
+    out = Outcome()
+    now, then = arm_means(current), arm_means(baseline)
+    for arm in then.index:
+        label = _label(arm)
+        if arm not in now.index:
+            out.problems.append(f"{label}: in the baseline, not run tonight")
+            continue
+        for metric, tol in tolerance.items():
+            a, b = float(now.at[arm, metric]), float(then.at[arm, metric])
+            if abs(a - b) > tol:
+                out.problems.append(f"{label}: {metric} {a:.3f} vs baseline {b:.3f} "
+                                    f"(tolerance ±{tol:g})")
+    for arm in now.index.difference(then.index):
+        out.notes.append(f"{_label(arm)}: new arm, not in the baseline")
+    same = set(current["trial_id"]) & set(baseline["trial_id"])
+    if same:
+        cols = ["trial_id", "deploy_success", "train_failure", "train_episodes"]
+        a = current[current["trial_id"].isin(same)][cols].set_index("trial_id").sort_index()
+        b = baseline[baseline["trial_id"].isin(same)][cols].set_index("trial_id").sort_index()
+        exact = int((a == b).all(axis=1).sum())
+        out.notes.append(f"{exact} of {len(same)} trials with the baseline's id reproduced its "
+                         "numbers exactly (others differ by platform arithmetic)")
+    return out
+
+
+def _label(arm) -> str:
+    name, budget, method, algo, alpha, tau = arm
+    weight = f"τ={tau:g}" if tau >= 0 else f"α={alpha:g}"
+    return f"{name} {algo} {method} {weight}"
+
+
+def run_benchmarks(out: Path, baseline: Path, *, update: bool) -> Outcome:
+    """The oracle benchmarks, compared with (or, ``update``: recorded as) the baseline."""
+    from dio_bench import export as export_mod
+
+    result = Outcome()
+    if not Path(BENCHMARKS).is_file():
+        raise DioError(f"nightly: {BENCHMARKS} not found; run the nightly from a dio-bench "
+                       "checkout")
+    json_out = out / "benchmarks.json"
+    cmd = [sys.executable, "-m", "pytest", BENCHMARKS, "-k", BENCH_SELECT, "-q", "-p",
+           "no:cacheprovider", "--benchmark-only", f"--benchmark-json={json_out}",
+           "-o", "addopts=--import-mode=importlib"]
+    if not update:
+        if not baseline.is_file():
+            raise DioError(f"nightly: no benchmark baseline at {baseline} (record one with "
+                           "dio-bench nightly --update-baseline)")
+        cmd += [f"--benchmark-compare={baseline}", f"--benchmark-compare-fail={BENCH_FAIL}"]
+    proc = subprocess.run(cmd, capture_output=True, text=True)
+    (out / "benchmarks.log").write_text(proc.stdout + proc.stderr)
+    if proc.returncode != 0:
+        failed = [line.strip() for line in (proc.stdout + proc.stderr).splitlines()
+                  if "has failed" in line]
+        result.problems += failed or [f"oracle benchmarks exited {proc.returncode} (see "
+                                      f"{out / 'benchmarks.log'})"]
+    elif update:
+        data = json.loads(json_out.read_text())
+        for bench in data["benchmarks"]:  # the rounds' raw times: megabytes nothing compares
+            bench["stats"].pop("data", None)
+        baseline.parent.mkdir(parents=True, exist_ok=True)
+        export_mod.atomic_write(baseline, json.dumps(data, indent=1) + "\n")
+        result.notes.append(f"benchmark baseline recorded: {baseline}")
+    else:
+        result.notes.append(f"oracle benchmarks within {BENCH_FAIL} of {baseline}")
+    return result
+
+
+def run_scenarios(out: Path, *, workers: int | None, progress: bool) -> pd.DataFrame:
+    """Every family's representative at its nightly budget into a fresh store and export."""
+    from dio_bench import export as export_mod
+    from dio_bench.harness.executors import Sweep
+    from dio_bench.harness.plan import plan
+    from dio_bench.harness.progress import Progress
+    from dio_bench.store import Store
+
+    store = Store(out / "results.sqlite")
+    failed = []
+    for scenario in representatives():
+        specs = plan(scenario.name, budget="nightly", methods=["dio"])
+        bar = Progress(enabled=progress)
+        try:
+            sweep = Sweep(store, specs, bar, export=out / "trials.csv").run("local", workers)
+        finally:
+            bar.close()
+        failed += sweep.failed
+    if failed:
+        raise DioError(f"nightly: {len(failed)} trial(s) failed, first: {failed[0]['error']}")
+    return export_mod.read(out / "trials.csv")
+
+
+def nightly(out: str | Path = "nightly", *, baseline: str | Path = BASELINE,
+            bench_baseline: str | Path = BENCH_BASELINE, workers: int | None = None,
+            only: str | None = None, update_baseline: bool = False,
+            progress: bool = True) -> Outcome:
+    """Run the nightly into ``out`` (which must be new or empty) and check it."""
+    from dio_bench import export as export_mod
+    from dio_bench.report.publish import publish
+
+    out, baseline, bench_baseline = Path(out), Path(baseline), Path(bench_baseline)
+    if out.exists() and (not out.is_dir() or any(out.iterdir())):
+        raise DioError(f"nightly: {out} is not an empty directory; a nightly starts from a "
+                       "fresh store (remove it or pass another --out)")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise DioError(f"nightly: cannot create {out}: {err.strerror}") from None
+    result = Outcome()
+    t0 = time.perf_counter()
+    if only in (None, "runs"):
+        df = run_scenarios(out, workers=workers, progress=progress)
+        publish(df, out / "leaderboards")
+        result.notes.append(f"{len(df)} trials of {df['name'].nunique()} scenarios in "
+                            f"{(time.perf_counter() - t0) / 60:.1f} min -> {out / 'leaderboards'}")
+        committed = baseline / "trials.csv"
+        if update_baseline:
+            baseline.mkdir(parents=True, exist_ok=True)
+            export_mod.atomic_write(committed, export_mod.to_text(df))
+            publish(df, baseline)
+            result.notes.append(f"nightly baseline recorded: {baseline}")
+        elif committed.is_file():
+            found = compare_results(df, export_mod.read(committed))
+            result.problems += found.problems
+            result.notes += found.notes
+        else:
+            result.problems.append(f"no committed nightly leaderboard at {committed} (record "
+                                   "one with --update-baseline)")
+    if only in (None, "bench"):
+        found = run_benchmarks(out, bench_baseline, update=update_baseline)
+        result.problems += found.problems
+        result.notes += found.notes
+    result.notes.append(f"nightly took {(time.perf_counter() - t0) / 60:.1f} min")
+    if os.environ.get(SLOW_ORACLE):
+        result.notes.append(f"{SLOW_ORACLE}={os.environ[SLOW_ORACLE]} was set: the oracle "
+                            "benchmarks ran slowed on purpose")
+    return result
