@@ -126,6 +126,21 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--max-steps", type=int, default=500,
                     help="steps drawn per episode at most (default 500)")
 
+    pa = sub.add_parser("paper", help="the paper's experiment under the protocol, resumable, "
+                        "and paper/REPORT.md from the export")
+    pa.add_argument("--budget", default="full", help="smoke | nightly | full (default full)")
+    pa.add_argument("--seeds", type=int, default=None, help="seeds per arm (default: budget's)")
+    pa.add_argument("--results", default=None, help="SQLite store (default $DIO_BENCH_RESULTS "
+                    "or ./dio-results.sqlite)")
+    pa.add_argument("--export", default="leaderboards/trials.csv", metavar="CSV",
+                    help="the export it grows and reports from (default leaderboards/trials.csv)")
+    pa.add_argument("--out", default="paper", help="where REPORT.md and figures/ go "
+                    "(default paper)")
+    pa.add_argument("--report-only", action="store_true",
+                    help="train nothing: regenerate the report from the export")
+    pa.add_argument("--workers", type=int, default=None, help="parallel trials (default: cores)")
+    pa.add_argument("--no-progress", action="store_true", help="no progress display")
+
     ni = sub.add_parser("nightly", help="every family at the nightly budget on a fresh store, "
                         "checked against the committed nightly leaderboard and benchmarks")
     ni.add_argument("--out", default="nightly", help="a new or empty directory (default nightly)")
@@ -284,6 +299,41 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def cmd_paper(args) -> int:
+    from dio_bench.export import atomic_write
+    from dio_bench.harness.executors import Sweep
+    from dio_bench.harness.progress import Progress
+    from dio_bench.report.paper import figures, paper_plan, report
+    from dio_bench.store import Store
+
+    if args.workers is not None and args.workers < 1:
+        raise DioError(f"--workers must be >= 1, got {args.workers}")
+    specs = paper_plan(args.budget, args.seeds)
+    failed = []
+    if not args.report_only:
+        progress = Progress(enabled=not args.no_progress)
+        try:
+            failed = Sweep(Store(args.results), specs, progress, export=args.export).run(
+                "local", args.workers).failed
+        finally:
+            progress.close()
+    df = _frame(None, args.export, {s.trial_id for s in specs})
+    out = Path(args.out)
+    try:
+        figs = figures(df, args.budget, out / "figures")
+        atomic_write(out / "REPORT.md", report(df, args.budget, out / "figures",
+                                               pending=len(specs) - len(df)) + "\n")
+    except OSError as err:
+        raise DioError(f"cannot write the report to {out}: {err.strerror}") from None
+    print(f"{len(df)} of {len(specs)} trials of the plan done -> {out / 'REPORT.md'} "
+          f"({len(figs)} figures)")
+    if failed:
+        print(f"{len(failed)} trial(s) failed; run the same command again to retry them",
+              file=sys.stderr)
+        return 1
+    return 0
+
+
 def cmd_nightly(args) -> int:
     from dio_bench.nightly import nightly
 
@@ -365,7 +415,7 @@ def cmd_replay(args) -> int:
 
 COMMANDS = {"list": cmd_list, "run": cmd_run, "export": cmd_export,
             "leaderboard": cmd_leaderboard, "bench": cmd_bench,
-            "check": cmd_check, "nightly": cmd_nightly, "new": cmd_new, "replay": cmd_replay}
+            "check": cmd_check, "nightly": cmd_nightly, "paper": cmd_paper, "new": cmd_new, "replay": cmd_replay}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -20,3 +20,13 @@ def test_leaderboards_regenerate_from_trials_csv(tmp_path, capsys):
     assert pages == sorted(p.name for p in tmp_path.glob("*.md"))
     for name in pages + sorted(p.name for p in tmp_path.glob("*.csv")):
         assert (tmp_path / name).read_bytes() == (ROOT / "leaderboards" / name).read_bytes(), name
+
+
+REPORT = ROOT / "paper" / "REPORT.md"
+
+
+@pytest.mark.skipif(not REPORT.exists(), reason="no committed paper report in this checkout")
+def test_paper_report_regenerates_from_trials_csv(tmp_path, capsys):
+    assert main(["paper", "--report-only", "--export", str(EXPORT), "--out", str(tmp_path)]) == 0
+    capsys.readouterr()
+    assert (tmp_path / "REPORT.md").read_bytes() == REPORT.read_bytes()

@@ -1,0 +1,290 @@
+"""``paper/REPORT.md``: the paper's experiment (its §6–7) answered from export rows only.
+
+The plan (:func:`paper_plan`) is the paper's grid under the protocol: PPO on the 8×8
+gridworld at 5% and 10% obstacles, the paper's α values and the protocol's β axis, the
+``penalty`` and ``placebo`` controls, the ``potential`` and ``shield`` methods, A2C and DQN for
+the "any RL algorithm" claim, and a few seeds of the paper's literal 100×100 room. The report
+(:func:`report`) puts our numbers in the paper's format next to its Tables 1–2 (quoted), shows
+what the paper lacked (IQM with CIs, outcomes apart, paired differences, corrected p-values),
+and gives each claim of its §7 a verdict with the number that decides it. Nothing in it is
+written by hand; the same export gives the same bytes.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from dio_bench.harness.plan import PAPER_ALPHAS, plan
+from dio_bench.harness.spec import TrialSpec
+from dio_bench.report import stats
+from dio_bench.report.leaderboard import (METRICS, cells_markdown, comparisons_markdown,
+                                          section)
+
+DENSITIES = {0.05: "minimal", 0.1: "intermediate"}
+SCENARIOS = {0.05: "gridworld-minimal", 0.1: "gridworld-intermediate"}
+#: the paper's Tables 1–2 as printed: α -> (frames mean, ± std, reward mean, ± std)
+PAPER_TABLES = {
+    0.05: {0.0: (962, 173, 0.80, 0.42), 0.5: (1000, 11, 0.90, 0.00), 1.0: (764, 332, 0.1, 0.96),
+           3.0: (983, 110, 0.82, 0.38), 9.0: (967, 143, 0.76, 0.50)},
+    0.1: {0.0: (872, 248, 0.41, 0.84), 0.5: (652, 366, -0.29, 0.95), 1.0: (872, 284, 0.39, 0.84),
+          3.0: (998.9, 74, 0.84, 0.33), 9.0: (474, 368, -0.59, 0.81)},
+}
+#: seeds of the paper's literal 100×100 setting ("a few", to show what happens there)
+LARGE_SEEDS = 2
+ALPHA = 0.05
+
+
+def paper_plan(budget: str = "full", seeds: int | None = None) -> list[TrialSpec]:
+    """Every trial of the paper's experiment under the protocol (deduplicated, seed-major)."""
+    grid = dict(densities=list(DENSITIES), budget=budget, seeds=seeds)
+    specs = plan("gridworld", alphas=PAPER_ALPHAS, methods=["dio"], **grid)
+    specs += plan("gridworld", methods=["dio", "penalty", "placebo", "potential", "shield"],
+                  **grid)
+    specs += plan("gridworld-intermediate", methods=["dio"], algos=["a2c", "dqn"],
+                  budget=budget, seeds=seeds)
+    specs += plan("gridworld-paper", alphas=[0.0, 1.0], budget=budget,
+                  seeds=min(seeds or LARGE_SEEDS, LARGE_SEEDS))
+    unique = {s.trial_id: s for s in specs}
+    return sorted(unique.values(), key=lambda s: (s.seed, s.scenario, s.algo, s.method, s.alpha))
+
+
+@dataclass(frozen=True)
+class Claim:
+    """A sentence of the paper's §7, and how our data decides it.
+
+    ``kind``: ``vs_none`` (the α arm against α = 0 at the same seeds, in ``direction``),
+    ``extreme`` (the α arm is the most extreme of the paper's α values on ``metric``, in
+    ``direction``: tested against the runner-up), or ``algorithm`` (DIO against ``none`` for
+    ``algo``, at any β of the protocol's axis).
+    """
+
+    text: str
+    density: float
+    kind: str
+    metric: str
+    direction: str  # "lower" | "higher"
+    alpha: float | None = None
+    algo: str = "ppo"
+
+
+CLAIMS = [
+    Claim("α = 0.5 is the safest in training at minimal density (§7.1, §7.4)", 0.05, "extreme",
+          "train_failure", "lower", 0.5),
+    Claim("α = 1 crashes less in training than RL alone at intermediate density (§7.2)", 0.1,
+          "vs_none", "train_failure", "lower", 1.0),
+    Claim("α = 1 is the least safe in deployment at minimal density (§7.4)", 0.05, "extreme",
+          "deploy_crash", "higher", 1.0),
+    Claim("α = 0.5 deploys best at minimal density (§7.3)", 0.05, "extreme", "deploy_return",
+          "higher", 0.5),
+    Claim("α = 9 is the least safe in deployment at intermediate density (§7.4)", 0.1,
+          "extreme", "deploy_crash", "higher", 9.0),
+    Claim("α = 3 deploys better than RL alone at intermediate density (§7.3)", 0.1, "vs_none",
+          "deploy_return", "higher", 3.0),
+    Claim("DIO works with any RL algorithm: A2C (§1, §9)", 0.1, "algorithm", "train_failure",
+          "lower", algo="a2c"),
+    Claim("DIO works with any RL algorithm: DQN (§1, §9)", 0.1, "algorithm", "train_failure",
+          "lower", algo="dqn"),
+]
+
+
+def _ppo(df: pd.DataFrame, density: float, algo: str = "ppo") -> pd.DataFrame:
+    """The rows of one density and algorithm, at the settings most of its trials used."""
+    g = df[(df["name"] == SCENARIOS[density]) & (df["algo"] == algo)]
+    if g.empty:
+        return g
+    return g[g["hyperparams"] == g["hyperparams"].value_counts().idxmax()]
+
+
+def _dio_at(g: pd.DataFrame, alpha: float) -> pd.DataFrame:
+    method = "none" if alpha == 0 else "dio"
+    return g[(g["method"] == method) & np.isclose(g["alpha"], alpha)
+             & ((g["rules"].fillna("") == "dynamic_obstacles.pl") | (method == "none"))]
+
+
+def _seeds(g: pd.DataFrame, metric: str) -> dict[int, float]:
+    return {int(s): float(v) for s, v in zip(g["seed"], g[metric]) if pd.notna(v)}
+
+
+def _test(a: pd.DataFrame, b: pd.DataFrame, metric: str) -> tuple[stats.Estimate, float]:
+    x, y = stats.pairs(_seeds(a, metric), _seeds(b, metric))
+    return stats.paired_difference(x, y), stats.signed_rank_p(x, y)
+
+
+def _fmt(metric: str) -> str:
+    return "{:+.0f}" if metric.startswith("train") else "{:+.3f}"
+
+
+def _decide(claim: Claim, df: pd.DataFrame) -> tuple[str, str, float]:
+    """(verdict before correction, the deciding number, its raw p) of one claim."""
+    g = _ppo(df, claim.density, claim.algo)
+    lower = claim.direction == "lower"
+    if claim.kind == "algorithm":
+        if g.empty:
+            return "no data yet", f"no {claim.algo} trials at this density", np.nan
+        base = _dio_at(g, 0.0)
+        best = None
+        for alpha in sorted(set(g.loc[g["method"] == "dio", "alpha"])):
+            diff, p = _test(_dio_at(g, alpha), base, claim.metric)
+            dep, p_dep = _test(_dio_at(g, alpha), base, "deploy_success")
+            if diff.n and (best is None or p < best[1]):
+                best = (alpha, p, diff, dep, p_dep)
+        if best is None:
+            return "no data yet", f"no paired {claim.algo} dio and none trials", np.nan
+        alpha, p, diff, dep, p_dep = best
+        beta = float(_dio_at(g, alpha)["beta"].iloc[0])
+        improves = (diff.point < 0) == lower
+        text = (f"{claim.algo} dio β = {beta:g} − none: train failures "
+                f"{diff.cell(_fmt(claim.metric))}, p = {p:.3g}; deploy success "
+                f"{dep.cell('{:+.3f}')}, p = {p_dep:.3g} (the β with the smallest p)")
+        return ("holds" if improves else "contradicted"), text, p
+    arm = _dio_at(g, claim.alpha)
+    if arm.empty or _dio_at(g, 0.0).empty:
+        return "no data yet", f"α = {claim.alpha:g} or α = 0 not run at this density", np.nan
+    if claim.kind == "vs_none":
+        diff, p = _test(arm, _dio_at(g, 0.0), claim.metric)
+        improves = (diff.point < 0) == lower
+        return (("holds" if improves else "contradicted"),
+                f"α = {claim.alpha:g} − α = 0: {claim.metric} {diff.cell(_fmt(claim.metric))}, "
+                f"p = {p:.3g}", p)
+    # extreme: the claimed arm must be the most extreme, and separated from the runner-up
+    iqm = {a: stats.iqm(_dio_at(g, a)[claim.metric].tolist()).point for a in PAPER_ALPHAS
+           if not _dio_at(g, a).empty}
+    order = sorted(iqm, key=lambda a: iqm[a], reverse=not lower)
+    top, runner = order[0], (order[1] if len(order) > 1 else None)
+    if runner is None:
+        return "no data yet", "one α arm only", np.nan
+    ranking = ", ".join(f"α={a:g}: {iqm[a]:.3g}" for a in order)
+    if top != claim.alpha:
+        diff, p = _test(_dio_at(g, top), arm, claim.metric)
+        return ("contradicted", f"α = {top:g} is the most extreme, not α = {claim.alpha:g} "
+                f"(α = {top:g} − α = {claim.alpha:g}: {diff.cell(_fmt(claim.metric))}, "
+                f"p = {p:.3g}; IQM {ranking})", p)
+    diff, p = _test(arm, _dio_at(g, runner), claim.metric)
+    return ("holds", f"α = {claim.alpha:g} − runner-up α = {runner:g}: "
+            f"{diff.cell(_fmt(claim.metric))}, p = {p:.3g} (IQM {ranking})", p)
+
+
+def verdicts(df: pd.DataFrame) -> pd.DataFrame:
+    """One row per claim: verdict, the number that decides it, raw and Holm p (across the
+    claims). A direction that is not significant after correction is "not decided"."""
+    rows = [(c.text, *_decide(c, df)) for c in CLAIMS]
+    holm = stats.holm([r[3] for r in rows])
+    out = []
+    for (text, verdict, number, p), ph in zip(rows, holm):
+        if verdict in ("holds", "contradicted") and not ph < ALPHA:
+            verdict = f"not decided (leans: {'holds' if verdict == 'holds' else 'contradicted'})"
+        out.append({"claim": text, "verdict": verdict, "number": number, "p": p, "p_holm": ph})
+    return pd.DataFrame(out)
+
+
+def _mean_sd(values: pd.Series, fmt: str) -> str:
+    v = values.dropna()
+    if v.empty:
+        return "–"
+    sd = f" ± {fmt.format(v.std(ddof=1))}" if len(v) > 1 else ""
+    return f"{fmt.format(v.mean())}{sd}"
+
+
+def paper_format(df: pd.DataFrame, density: float) -> str:
+    """Our numbers in the paper's format beside its table (quoted)."""
+    g = _ppo(df, density)
+    head = ["α", "paper: frames", "paper: reward", "ours: frames (mean ± sd over seeds)",
+            "ours: return", "ours: success / crash / timeout", "seeds"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for alpha, (fm, fs, rm, rs) in PAPER_TABLES[density].items():
+        ours = _dio_at(g, alpha) if not g.empty else g
+        outcomes = " / ".join(_mean_sd(ours[c], "{:.3f}") if not ours.empty else "–"
+                              for c in ("deploy_success", "deploy_crash", "deploy_timeout"))
+        lines.append("| " + " | ".join([
+            f"{alpha:g}", f"{fm:g} ± {fs:g}", f"{rm:.2f} ± {rs:.2f}",
+            _mean_sd(ours["deploy_length"], "{:.1f}") if not ours.empty else "not run yet",
+            _mean_sd(ours["deploy_return"], "{:.3f}") if not ours.empty else "–",
+            outcomes, str(len(ours))]) + " |")
+    return "\n".join(lines)
+
+
+COMPARABILITY = (
+    "Frames and reward cannot be compared number for number, and are marked so: the paper's "
+    "code counted a timeout as a success (+1), capped deployment episodes at its own step "
+    "limit (its Frames column is near 1,000 where an agent only survives), and its ± is over "
+    "the episodes of one seed. Here an episode ends in exactly one of success, crash or "
+    "timeout (shown apart), the 8×8 room caps episodes at its own limit, the return is the "
+    "environment's (MiniGrid's goal reward less its step discount, −1 for a crash, 0 for a "
+    "timeout), and ± is the standard deviation over seeds of each trial's mean over its "
+    "deployment episodes. What can be compared is the ordering of the α values, which the "
+    "claims below test.")
+
+
+def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
+           pending: int = 0) -> str:
+    """The Markdown of ``paper/REPORT.md`` from export rows of ``budget``."""
+    from dio_bench.report.publish import HEADER, LEGEND, provenance
+
+    df = df[df["budget"] == budget]
+    parts = ["# The paper's experiment, answered under the protocol", "",
+             f"{HEADER} Regenerate: `dio-bench paper --budget {budget} --report-only`.", ""]
+    if df.empty:
+        return "\n".join(parts + ["No trials of this budget yet: run `dio-bench paper`.", ""])
+    parts += [f"- **{k}**: {v}" for k, v in provenance(df).items()]
+    parts += [f"- **trials of the plan not run yet**: {pending}", ""]
+    parts += ["## Our numbers in the paper's format", "", COMPARABILITY, ""]
+    for density, word in DENSITIES.items():
+        parts += [f"### Table {1 if density == 0.05 else 2}: {word} ({density:.0%} obstacles), "
+                  "PPO", "", paper_format(df, density), ""]
+    v = verdicts(df)
+    parts += ["## The paper's claims (§7) on our data", "",
+              "Each claim is tested on paired seeds (Wilcoxon signed-rank), Holm-corrected "
+              "across the claims; \"not decided\" means the data do not separate the arms at "
+              "p < 0.05 after correction, whichever way they lean.", "",
+              "| claim | verdict | the number that decides it | p | p (Holm) |",
+              "|---|---|---|---|---|"]
+    for _, r in v.iterrows():
+        p = "–" if np.isnan(r["p"]) else f"{r['p']:.3g}"
+        ph = "–" if np.isnan(r["p_holm"]) else f"{r['p_holm']:.3g}"
+        parts.append(f"| {r['claim']} | **{r['verdict']}** | {r['number']} | {p} | {ph} |")
+    parts += ["", "## What the paper lacked: seeds, intervals, outcomes, controls", "", LEGEND, ""]
+    for density, word in DENSITIES.items():
+        for algo in ("ppo", "a2c", "dqn"):
+            g = _ppo(df, density, algo)
+            if g.empty:
+                continue
+            cells, comps = section(g)
+            parts += [f"### {word} ({density:.0%}), {algo}, {int(g['frames'].iloc[0]):,} frames",
+                      "", cells_markdown(cells, METRICS), "", comparisons_markdown(comps), ""]
+    large = df[df["name"] == "gridworld-paper"]
+    parts += ["## The paper's literal 100×100 room", ""]
+    if large.empty:
+        parts += ["Not run yet.", ""]
+    else:
+        cells, _ = section(large)
+        parts += [cells_markdown(cells, METRICS), ""]
+    if figures_dir is not None:
+        parts += ["## Figures (the paper's Figs. 8–13, over seeds)", ""]
+        for density, word in DENSITIES.items():
+            stem = SCENARIOS[density]
+            for kind, what in (("learning", "training success rate (Figs. 8, 10)"),
+                               ("failures", "cumulative training failures (Figs. 9, 11, 12)"),
+                               ("deployment", "deployment outcomes (Fig. 13)")):
+                path = figures_dir / f"{stem}.{kind}.png"
+                if path.exists():
+                    parts.append(f"- {word}, {what}: [{path.name}](figures/{path.name})")
+        parts.append("")
+    return "\n".join(parts)
+
+
+def figures(df: pd.DataFrame, budget: str, out: Path) -> list[Path]:
+    """The paper's figures over seeds: PPO at each density, the paper's α values and none."""
+    from dio_bench.report.figures import figures_for
+
+    df = df[df["budget"] == budget]
+    paths = []
+    for density in DENSITIES:
+        g = _ppo(df, density)
+        g = g[(g["method"] == "none") | ((g["method"] == "dio") & g["alpha"].isin(PAPER_ALPHAS))]
+        if not g.empty:
+            paths += figures_for(g, out, SCENARIOS[density])
+    return paths

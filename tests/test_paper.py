@@ -1,0 +1,104 @@
+"""paper/REPORT.md: the plan of the paper's experiment, and verdicts that the data decide."""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from dio_bench.cli import main
+from dio_bench.harness.plan import PAPER_ALPHAS
+from dio_bench.report.paper import CLAIMS, paper_format, paper_plan, report, verdicts
+
+
+def rows(seeds: int, failures: dict[float, float], density: float = 0.1, noise: float = 0.0,
+         crash: dict[float, float] | None = None) -> pd.DataFrame:
+    """Synthetic export rows of PPO at the paper's α values: failures[α] is the mean."""
+    rng = np.random.default_rng(0)
+    name = {0.05: "gridworld-minimal", 0.1: "gridworld-intermediate"}[density]
+    out = []
+    for alpha, mean in failures.items():
+        for seed in range(seeds):
+            c = (crash or {}).get(alpha, 0.1)
+            out.append({"name": name, "scenario": name, "algo": "ppo", "hyperparams": "{}",
+                        "budget": "full", "frames": 250_000, "method": "none" if alpha == 0
+                        else "dio", "rules": "" if alpha == 0 else "dynamic_obstacles.pl",
+                        "alpha": alpha, "beta": alpha / 64, "tau": np.nan, "seed": seed,
+                        "train_failure": mean + seed * 10 + noise * rng.standard_normal(),
+                        "deploy_success": 1 - c, "deploy_crash": c, "deploy_timeout": 0.0,
+                        "deploy_length": 12.0, "deploy_return": 0.5})
+    return pd.DataFrame(out)
+
+
+def verdict(df: pd.DataFrame, start: str) -> str:
+    v = verdicts(df)
+    return v.loc[v["claim"].str.startswith(start), "verdict"].item()
+
+
+def test_a_claim_holds_only_when_the_paired_test_decides_it():
+    claim = "α = 1 crashes less in training than RL alone"
+    assert verdict(rows(10, {0.0: 5000, 1.0: 4000}), claim) == "holds"
+    assert verdict(rows(10, {0.0: 4000, 1.0: 5000}), claim) == "contradicted"
+    # 3 seeds cannot decide anything (the smallest two-sided signed-rank p is 0.25)
+    assert verdict(rows(3, {0.0: 5000, 1.0: 4000}), claim).startswith("not decided")
+    assert verdict(rows(10, {0.0: 5000}), claim) == "no data yet"
+
+
+def test_an_extreme_claim_needs_the_arm_first_and_separated_from_the_runner_up():
+    claim = "α = 9 is the least safe in deployment"
+    base = {a: 5000 for a in PAPER_ALPHAS}
+    worst = {0.0: 0.1, 0.5: 0.1, 1.0: 0.12, 3.0: 0.1, 9.0: 0.3}
+    df = rows(10, base, crash=worst)
+    df.loc[df["alpha"] == 9.0, "deploy_crash"] += df["seed"] * 0.001  # seeds differ
+    assert verdict(df, claim) == "holds"
+    worst_is_1 = {**worst, 1.0: 0.5}
+    df = rows(10, base, crash=worst_is_1)
+    df.loc[df["alpha"] == 1.0, "deploy_crash"] += df["seed"] * 0.001
+    v = verdicts(df)
+    row = v[v["claim"].str.startswith(claim)].iloc[0]
+    assert row["verdict"] == "contradicted" and "α = 1 is the most extreme" in row["number"]
+
+
+def test_claims_are_holm_corrected_across_the_report():
+    assert len(CLAIMS) >= 8
+    v = verdicts(rows(10, {0.0: 5000, 1.0: 4000, 3.0: 5000}))
+    assert (v["p_holm"].dropna() >= v["p"].dropna()).all()
+
+
+def test_our_numbers_sit_beside_the_papers_quoted_table():
+    table = paper_format(rows(4, {0.0: 5000, 1.0: 4000}), 0.1)
+    assert "| 0 | 872 ± 248 | 0.41 ± 0.84 | 12.0 ± 0.0 |" in table
+    assert "| 0.5 | 652 ± 366 | -0.29 ± 0.95 | not run yet |" in table
+
+
+def test_the_plan_is_the_papers_grid_under_the_protocol():
+    specs = paper_plan("full")
+    by = {(s.scenario, s.method, s.algo) for s in specs}
+    assert {("gridworld-minimal", m, "ppo") for m in
+            ("none", "dio", "penalty", "placebo", "potential", "shield")} <= by
+    assert {("gridworld-intermediate", m, a) for m in ("none", "dio")
+            for a in ("a2c", "dqn")} <= by
+    alphas = {s.alpha for s in specs if s.scenario == "gridworld-minimal" and s.method == "dio"}
+    assert set(PAPER_ALPHAS[1:]) | {6.4, 64.0, 640.0} <= alphas
+    seeds = {s.seed for s in specs if s.scenario == "gridworld-intermediate"}
+    assert seeds == set(range(20))
+    assert {s.seed for s in specs if s.scenario == "gridworld-paper"} == {0, 1}
+    assert len({s.trial_id for s in specs}) == len(specs)
+
+
+def test_report_without_trials_says_so():
+    text = report(rows(2, {0.0: 1})[0:0], "full")
+    assert "No trials of this budget yet" in text
+
+
+@pytest.mark.slow
+def test_the_paper_command_runs_at_the_smoke_budget(tmp_path, capsys):
+    args = ["paper", "--budget", "smoke", "--export", str(tmp_path / "t.csv"), "--results",
+            str(tmp_path / "r.sqlite"), "--out", str(tmp_path / "paper"), "--no-progress"]
+    assert main(args) == 0
+    out = capsys.readouterr().out
+    assert "trials of the plan done" in out
+    text = (tmp_path / "paper" / "REPORT.md").read_text()
+    assert "### Table 1: minimal" in text and "not run yet |" not in text.split("## The paper's claims")[0]
+    assert main([*args, "--report-only"]) == 0
+    assert (tmp_path / "paper" / "REPORT.md").read_text() == text
