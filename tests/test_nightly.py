@@ -84,7 +84,7 @@ def test_committed_nightly_leaderboard_regenerates_from_its_export(tmp_path, cap
     committed = ROOT / "leaderboards" / "nightly"
     assert (committed / "trials.csv").is_file(), "no committed nightly baseline"
     assert main(["leaderboard", "--from", str(committed / "trials.csv"), "--out",
-                 str(tmp_path), "--no-figures"]) == 0
+                 str(tmp_path)]) == 0
     capsys.readouterr()
     pages = sorted(p.name for p in committed.glob("*.md"))
     assert pages and pages == sorted(p.name for p in tmp_path.glob("*.md"))

@@ -115,3 +115,16 @@ def test_bad_plans(kwargs, match):
 def test_unknown_name_suggests():
     with pytest.raises(ScenarioError, match="did you mean gridworld-dense"):
         plan("gridworld-dens")
+
+
+def test_an_installed_copy_names_the_commit_its_installer_declared(monkeypatch):
+    import subprocess as sp
+
+    from dio_bench.harness import executors
+
+    untracked = lambda *a, **k: sp.CompletedProcess(a, 1, "", "")  # noqa: E731 - not a checkout
+    monkeypatch.setattr(executors.subprocess, "run", untracked)
+    monkeypatch.delenv("DIO_BENCH_COMMIT", raising=False)
+    assert executors.code_version() is None
+    monkeypatch.setenv("DIO_BENCH_COMMIT", "abc123def456")
+    assert executors.code_version() == "abc123def456"

@@ -28,14 +28,15 @@ EXECUTORS = ("local", "ray")
 
 def code_version() -> str | None:
     """The commit of the code that runs, ``-dirty`` when it has uncommitted changes (taken
-    once by the driver, when a sweep starts: its workers run the code imported then). None
-    for an installed copy: a wheel in site-packages is no checkout, even inside one."""
+    once by the driver, when a sweep starts: its workers run the code imported then). For an
+    installed copy (a wheel in site-packages is no checkout, even inside one) it is what the
+    installer declared in ``$DIO_BENCH_COMMIT`` (``.ci/nightly`` sets it), else None."""
     here = Path(__file__).resolve().parent
     try:
         tracked = subprocess.run(["git", "ls-files", "--error-unmatch", "executors.py"],
                                  capture_output=True, cwd=here, timeout=5).returncode == 0
         if not tracked:
-            return None
+            return os.environ.get("DIO_BENCH_COMMIT") or None
         out = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=12"],
                              capture_output=True, text=True, timeout=5, cwd=here)
         return out.stdout.strip() or None
