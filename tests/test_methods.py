@@ -157,3 +157,10 @@ def test_a_shield_trial_deploys_the_policy_and_the_shielded_system(tmp_path, cap
             "deploy_shielded_timeout"]
         assert total == pytest.approx(1.0)
         assert np.isnan(df.loc[(algo, "none"), "train_shield_rate"])
+    from dio_bench.store import Store
+
+    summaries = {(r["algo"], r["method"]): r["summary"] for r in
+                 Store(tmp_path / "r.sqlite").trials().to_dict("records")}
+    for algo in ("ppo", "a2c"):  # the shield queries the oracle, so its counters are kept
+        assert summaries[(algo, "shield")]["oracle"]["states"] > 0
+        assert summaries[(algo, "none")]["oracle"] is None

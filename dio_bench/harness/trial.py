@@ -88,12 +88,23 @@ def run_trial(spec: TrialSpec, report: Callable[[int], None] | None = None,
                                                    spec.seed, choose), optimal)
             summary.update({f"deploy_{name}_{k[len('deploy_'):]}": v for k, v in more.items()
                             if k.startswith("deploy_") and k != "deploy_episodes"})
-    oracle = getattr(model.get_env(), "oracle", None)
-    summary["oracle"] = oracle.stats() if oracle is not None and spec.alpha else None
+    oracle = _oracle_of(model.get_env()) if methods.get(spec.method).queries_oracle else None
+    summary["oracle"] = oracle.stats() if oracle is not None else None
     row = trial_row(spec, started, summary=summary, curves=monitor.curve, episodes=episodes,
                     wall_s=time.perf_counter() - t0)
     row["model"] = model_bytes(model)
     return row
+
+
+def _oracle_of(venv):
+    """The oracle a method's wrappers query (a shaper's own, or its shield's), if any."""
+    while venv is not None:
+        for holder in (venv, getattr(venv, "shield", None)):
+            oracle = getattr(holder, "oracle", None)
+            if oracle is not None:
+                return oracle
+        venv = getattr(venv, "venv", None)
+    return None
 
 
 def model_bytes(model) -> bytes:
