@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -83,6 +85,11 @@ def test_the_plan_is_the_papers_grid_under_the_protocol():
     seeds = {s.seed for s in specs if s.scenario == "gridworld-intermediate"}
     assert seeds == set(range(20))
     assert {s.seed for s in specs if s.scenario == "gridworld-paper"} == {0, 1}
+    large = {(s.method, Path(s.rules).name if s.rules else "") for s in specs
+             if s.scenario == "gridworld-large"}
+    assert large == {("none", ""), ("dio", "dynamic_obstacles.pl"),
+                     ("dio", "dynamic_obstacles_progress.pl"),
+                     ("potential", "dynamic_obstacles_progress.pl")}
     assert len({s.trial_id for s in specs}) == len(specs)
 
 

@@ -35,7 +35,17 @@ PAPER_TABLES = {
 }
 #: seeds of the paper's literal 100×100 setting ("a few", to show what happens there)
 LARGE_SEEDS = 2
+#: the large-grid study: a 16×16 room where plain PPO is slow to find the goal, the crash
+#: pack and the progress pack (crash + "this move brings the agent closer"), dio vs potential
+LARGE = "gridworld-large"
+PROGRESS_PACK = "dynamic_obstacles_progress.pl"
 ALPHA = 0.05
+
+
+def _progress_pack() -> Path:
+    from importlib import resources
+
+    return Path(str(resources.files("dio_bench.rules") / PROGRESS_PACK))
 
 
 def paper_plan(budget: str = "full", seeds: int | None = None) -> list[TrialSpec]:
@@ -48,6 +58,11 @@ def paper_plan(budget: str = "full", seeds: int | None = None) -> list[TrialSpec
                   budget=budget, seeds=seeds)
     specs += plan("gridworld-paper", alphas=[0.0, 1.0], budget=budget,
                   seeds=min(seeds or LARGE_SEEDS, LARGE_SEEDS))
+    # where knowledge might turn a failing task into one that learns, and where shaping that
+    # is not potential-based can be farmed (stepping back and forth re-earns `progress`)
+    specs += plan(LARGE, betas=[0.0, 1.0], methods=["dio"], budget=budget, seeds=seeds)
+    specs += plan(LARGE, betas=[1.0], methods=["dio", "potential"], rules=_progress_pack(),
+                  budget=budget, seeds=seeds)
     unique = {s.trial_id: s for s in specs}
     return sorted(unique.values(), key=lambda s: (s.seed, s.scenario, s.algo, s.method, s.alpha))
 
@@ -262,6 +277,19 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
     else:
         cells, _ = section(large)
         parts += [cells_markdown(cells, METRICS), ""]
+    parts += ["## Where knowledge helps, and where shaping is gamed (16×16)", "",
+              f"`{LARGE}` (16×16, 10% obstacles): `none`; `dio` with the crash pack; `dio` and "
+              f"`potential` with `{PROGRESS_PACK}` (crash, and +1 for a move towards the goal), "
+              "β = 1. DIO's term is not potential-based, so a policy can earn `progress` again "
+              "and again by stepping back and forth; `potential` (F = γΦ(s′) − Φ(s)) cannot "
+              "be farmed that way. Deployment timeouts are where farming shows.", ""]
+    large16 = df[df["name"] == LARGE]
+    if large16.empty:
+        parts += ["Not run yet.", ""]
+    else:
+        cells, comps = section(large16)
+        parts += [cells_markdown(cells, METRICS), "", comparisons_markdown(comps), "",
+                  _farming(large16), ""]
     if figures_dir is not None:
         parts += ["## Figures (the paper's Figs. 8–13, over seeds)", ""]
         for density, word in DENSITIES.items():
@@ -274,6 +302,23 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
                     parts.append(f"- {word}, {what}: [{path.name}](figures/{path.name})")
         parts.append("")
     return "\n".join(parts)
+
+
+def _farming(g: pd.DataFrame) -> str:
+    """Does potential-based shaping remove the progress pack's farming? Deployment timeouts of
+    dio against potential with the progress pack, paired over seeds."""
+    prog = g[g["rules"] == PROGRESS_PACK]
+    dio, pot = prog[prog["method"] == "dio"], prog[prog["method"] == "potential"]
+    if dio.empty or pot.empty:
+        return "Farming test: needs both `dio` and `potential` with the progress pack."
+    diff, p = _test(dio, pot, "deploy_timeout")
+    if not diff.n:
+        return "Farming test: no paired seeds yet."
+    decided = p < ALPHA
+    lean = "more" if diff.point > 0 else "fewer"
+    return (f"Farming test (dio − potential, progress pack, deployment timeouts): "
+            f"{diff.cell('{:+.3f}')}, Wilcoxon p = {p:.3g}: dio times out {lean} than potential"
+            + ("" if decided else " — not decided at p < 0.05") + ".")
 
 
 def figures(df: pd.DataFrame, budget: str, out: Path) -> list[Path]:
