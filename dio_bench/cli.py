@@ -30,6 +30,11 @@ def _nonneg(text: str) -> float:
     return value
 
 
+def _check_workers(workers: int | None) -> None:
+    if workers is not None and workers < 1:
+        raise DioError(f"--workers must be >= 1, got {workers}")
+
+
 def _alpha(text: str) -> float | str:
     return "paper" if text == "paper" else _nonneg(text)
 
@@ -208,14 +213,12 @@ def _frame(store, export: str | None, ids: set[str] | None = None):
 def cmd_run(args) -> int:
     from dio_bench.algorithms import parse_overrides
     from dio_bench.export import atomic_write
-    from dio_bench.harness.executors import Sweep
+    from dio_bench.harness.executors import run_sweep
     from dio_bench.harness.plan import PAPER_ALPHAS, plan
-    from dio_bench.harness.progress import Progress
     from dio_bench.report.publish import page
     from dio_bench.store import Store
 
-    if args.workers is not None and args.workers < 1:
-        raise DioError(f"--workers must be >= 1, got {args.workers}")
+    _check_workers(args.workers)
     if args.tensorboard is not None:
         try:
             import tensorboard  # noqa: F401 - SB3 logs through it
@@ -234,13 +237,9 @@ def cmd_run(args) -> int:
                  hyperparams=parse_overrides(args.hyperparams), trusted_rules=args.trust_rules,
                  taus=args.tau)
     store = Store(args.results)
-    progress = Progress(enabled=not args.no_progress)
-    try:
-        sweep = Sweep(store, specs, progress, export=args.export,
-                      tensorboard=args.tensorboard).run(
-            args.executor, args.workers, args.address)
-    finally:
-        progress.close()
+    sweep = run_sweep(store, specs, progress=not args.no_progress, export=args.export,
+                      tensorboard=args.tensorboard, executor=args.executor,
+                      workers=args.workers, address=args.address)
     print(f"{len(specs)} trials: {len(specs) - sweep.skipped} run, {sweep.skipped} already in "
           f"{store.path}" + (f" or {args.export}" if args.export else ""), file=sys.stderr)
     df = _frame(store, args.export, {s.trial_id for s in specs})
@@ -301,22 +300,16 @@ def cmd_bench(args) -> int:
 
 def cmd_paper(args) -> int:
     from dio_bench.export import atomic_write
-    from dio_bench.harness.executors import Sweep
-    from dio_bench.harness.progress import Progress
+    from dio_bench.harness.executors import run_sweep
     from dio_bench.report.paper import figures, paper_plan, report
     from dio_bench.store import Store
 
-    if args.workers is not None and args.workers < 1:
-        raise DioError(f"--workers must be >= 1, got {args.workers}")
+    _check_workers(args.workers)
     specs = paper_plan(args.budget, args.seeds)
     failed = []
     if not args.report_only:
-        progress = Progress(enabled=not args.no_progress)
-        try:
-            failed = Sweep(Store(args.results), specs, progress, export=args.export).run(
-                "local", args.workers).failed
-        finally:
-            progress.close()
+        failed = run_sweep(Store(args.results), specs, progress=not args.no_progress,
+                           export=args.export, workers=args.workers).failed
     df = _frame(None, args.export, {s.trial_id for s in specs})
     out = Path(args.out)
     try:
@@ -337,8 +330,7 @@ def cmd_paper(args) -> int:
 def cmd_nightly(args) -> int:
     from dio_bench.nightly import nightly
 
-    if args.workers is not None and args.workers < 1:
-        raise DioError(f"--workers must be >= 1, got {args.workers}")
+    _check_workers(args.workers)
     found = nightly(args.out, baseline=args.baseline, bench_baseline=args.bench_baseline,
                     workers=args.workers, only=args.only, update_baseline=args.update_baseline,
                     progress=not args.no_progress)

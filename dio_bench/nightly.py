@@ -141,21 +141,16 @@ def run_benchmarks(out: Path, baseline: Path, *, update: bool) -> Outcome:
 def run_scenarios(out: Path, *, workers: int | None, progress: bool) -> pd.DataFrame:
     """Every family's representative at its nightly budget into a fresh store and export."""
     from dio_bench import export as export_mod
-    from dio_bench.harness.executors import Sweep
+    from dio_bench.harness.executors import run_sweep
     from dio_bench.harness.plan import plan
-    from dio_bench.harness.progress import Progress
     from dio_bench.store import Store
 
     store = Store(out / "results.sqlite")
     failed = []
     for scenario in representatives():
         specs = plan(scenario.name, budget="nightly", methods=["dio"])
-        bar = Progress(enabled=progress)
-        try:
-            sweep = Sweep(store, specs, bar, export=out / "trials.csv").run("local", workers)
-        finally:
-            bar.close()
-        failed += sweep.failed
+        failed += run_sweep(store, specs, progress=progress, export=out / "trials.csv",
+                            workers=workers).failed
     if failed:
         raise DioError(f"nightly: {len(failed)} trial(s) failed, first: {failed[0]['error']}")
     return export_mod.read(out / "trials.csv")

@@ -44,6 +44,21 @@ def code_version() -> str | None:
         return None
 
 
+def run_sweep(store: Store, specs: Sequence[TrialSpec], *, progress: bool = True,
+              export: str | Path | None = None, tensorboard: str | Path | None = None,
+              executor: str = "local", workers: int | None = None,
+              address: str | None = None) -> "Sweep":
+    """Run a plan's pending trials with a progress display that is closed whatever happens."""
+    from dio_bench.harness.progress import Progress
+
+    bar = Progress(enabled=progress)
+    try:
+        return Sweep(store, specs, bar, export=export, tensorboard=tensorboard).run(
+            executor, workers, address)
+    finally:
+        bar.close()
+
+
 def _failed_row(spec: TrialSpec, err: BaseException) -> dict[str, Any]:
     last = traceback.extract_tb(err.__traceback__)[-1:] if err.__traceback__ else []
     where = f" ({last[0].filename.rsplit('/', 1)[-1]}:{last[0].lineno})" if last else ""

@@ -73,7 +73,8 @@ def extra_metrics(df: pd.DataFrame) -> list[Metric]:
     return out
 
 
-def _by_seed(g: pd.DataFrame, column: str) -> dict[int, float]:
+def by_seed(g: pd.DataFrame, column: str) -> dict[int, float]:
+    """An arm's values of one column by seed (NaN where a trial has none)."""
     return {int(s): (float(v) if pd.notna(v) else np.nan) for s, v in zip(g["seed"], g[column])}
 
 
@@ -111,7 +112,7 @@ def section(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
             if b is None:
                 continue
             for m in (m for m in metrics if m.compared):
-                a_vals, b_vals = stats.pairs(_by_seed(g, m.column), _by_seed(b, m.column))
+                a_vals, b_vals = stats.pairs(by_seed(g, m.column), by_seed(b, m.column))
                 comps.append({
                     "method": method, "rules": rules, "alpha": alpha, "tau": tau,
                     "beta": row["beta"],

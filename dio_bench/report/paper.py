@@ -21,8 +21,8 @@ import pandas as pd
 from dio_bench.harness.plan import PAPER_ALPHAS, plan
 from dio_bench.harness.spec import TrialSpec
 from dio_bench.report import stats
-from dio_bench.report.leaderboard import (METRICS, cells_markdown, comparisons_markdown,
-                                          section)
+from dio_bench.report.leaderboard import (METRICS, by_seed, cells_markdown,
+                                          comparisons_markdown, section)
 
 DENSITIES = {0.05: "minimal", 0.1: "intermediate"}
 SCENARIOS = {0.05: "gridworld-minimal", 0.1: "gridworld-intermediate"}
@@ -120,12 +120,8 @@ def _dio_at(g: pd.DataFrame, alpha: float) -> pd.DataFrame:
              & ((g["rules"].fillna("") == "dynamic_obstacles.pl") | (method == "none"))]
 
 
-def _seeds(g: pd.DataFrame, metric: str) -> dict[int, float]:
-    return {int(s): float(v) for s, v in zip(g["seed"], g[metric]) if pd.notna(v)}
-
-
 def _test(a: pd.DataFrame, b: pd.DataFrame, metric: str) -> tuple[stats.Estimate, float]:
-    x, y = stats.pairs(_seeds(a, metric), _seeds(b, metric))
+    x, y = stats.pairs(by_seed(a, metric), by_seed(b, metric))  # pairs drops the NaNs
     return stats.paired_difference(x, y), stats.signed_rank_p(x, y)
 
 
