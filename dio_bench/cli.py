@@ -86,6 +86,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="log each trial's training curves here (SB3's TensorBoard logger; "
                    "environment and shaped return apart)")
     r.add_argument("--no-progress", action="store_true", help="no progress display")
+    r.add_argument("--dry-run", action="store_true",
+                   help="print planned, done and pending trials and the time left; train nothing")
 
     e = sub.add_parser("export", help="write a store's finished trials as a compact CSV")
     e.add_argument("--results", default=None)
@@ -145,6 +147,8 @@ def _parser() -> argparse.ArgumentParser:
                     help="train nothing: regenerate the report from the export")
     pa.add_argument("--workers", type=int, default=None, help="parallel trials (default: cores)")
     pa.add_argument("--no-progress", action="store_true", help="no progress display")
+    pa.add_argument("--dry-run", action="store_true",
+                    help="print planned, done and pending trials and the time left; train nothing")
 
     ni = sub.add_parser("nightly", help="every family at the nightly budget on a fresh store, "
                         "checked against the committed nightly leaderboard and benchmarks")
@@ -210,6 +214,19 @@ def _frame(store, export: str | None, ids: set[str] | None = None):
     return export_mod.frame(rows.values())
 
 
+def _dry_run(specs, results: str | None, export: str | None, workers: int | None) -> int:
+    """Print what a plan still needs, priced from the finished trials; create nothing."""
+    from dio_bench.harness.estimate import estimate, format_estimate
+    from dio_bench.harness.executors import available_cores
+    from dio_bench.store import Store, default_path
+
+    path = Path(results) if results is not None else default_path()
+    store = Store(path, create=False) if path.exists() else None
+    # every finished trial prices the pending ones, not only this plan's
+    print(format_estimate(estimate(specs, _frame(store, export)), workers or available_cores()))
+    return 0
+
+
 def cmd_run(args) -> int:
     from dio_bench.algorithms import parse_overrides
     from dio_bench.export import atomic_write
@@ -236,6 +253,8 @@ def cmd_run(args) -> int:
                  rules=args.rules, engine=args.engine,
                  hyperparams=parse_overrides(args.hyperparams), trusted_rules=args.trust_rules,
                  taus=args.tau)
+    if args.dry_run:
+        return _dry_run(specs, args.results, args.export, args.workers)
     store = Store(args.results)
     sweep = run_sweep(store, specs, progress=not args.no_progress, export=args.export,
                       tensorboard=args.tensorboard, executor=args.executor,
@@ -306,6 +325,8 @@ def cmd_paper(args) -> int:
 
     _check_workers(args.workers)
     specs = paper_plan(args.budget, args.seeds)
+    if args.dry_run:
+        return _dry_run(specs, args.results, args.export, args.workers)
     failed = []
     if not args.report_only:
         failed = run_sweep(Store(args.results), specs, progress=not args.no_progress,

@@ -1,0 +1,122 @@
+"""What a plan still needs: planned, done and pending trials, and the time left, estimated from
+the wall-clock times of finished trials (``dio-bench run|paper --dry-run``).
+
+A sweep that does not fit one sitting is resumed; this says how many sittings it needs before
+any of them starts. Each pending trial is priced by the median ``wall_s`` of the finished
+trials most like it, in this order of preference:
+
+1. ``arm``: the same scenario setting, algorithm, method and frames;
+2. ``setting``: the same scenario setting, algorithm and frames (any method);
+3. ``family``: the family's median seconds per frame for that algorithm, times the frames
+   (a rough guess for a setting never run: a larger grid costs more per frame);
+4. none: no estimate, and the line says so.
+
+Wall times are those measured with the parallelism the trials ran with (one trial per core,
+a worker per core), so the estimate for ``W`` workers is the sum over pending trials / ``W``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterable, Sequence
+
+import pandas as pd
+
+from dio_bench.harness.spec import TrialSpec
+from dio_bench.report.names import display_name
+from dio_bench.scenarios import get
+
+
+#: the ways a pending trial is priced, most similar first
+BASES = ("arm", "setting", "family")
+
+
+@dataclass(frozen=True)
+class Line:
+    """One group of the plan: a scenario setting, an algorithm and a frame budget."""
+
+    name: str
+    algo: str
+    frames: int
+    planned: int
+    done: int
+    #: estimated seconds of the pending trials, one after another (None: no basis at all)
+    seconds: float | None
+    #: how the pending trials were priced (``arm``, ``setting``, ``family``; several joined)
+    basis: str
+    unpriced: int
+
+    @property
+    def pending(self) -> int:
+        return self.planned - self.done
+
+
+def _medians(done: pd.DataFrame, keys: list[str], value: pd.Series) -> dict[tuple, float]:
+    if done.empty:
+        return {}
+    return {k if isinstance(k, tuple) else (k,): float(v)
+            for k, v in value.groupby([done[c] for c in keys]).median().items()}
+
+
+def estimate(specs: Sequence[TrialSpec], finished: pd.DataFrame) -> list[Line]:
+    """Group ``specs`` and price their pending trials from ``finished`` (export rows of done
+    trials: at least trial_id, name, family, method, algo, frames and wall_s)."""
+    cols = ["trial_id", "name", "family", "method", "algo", "frames", "wall_s"]
+    done = (finished[cols].dropna(subset=["wall_s"]) if not finished.empty
+            else pd.DataFrame(columns=cols))
+    done = done.assign(frames=done["frames"].astype(int), wall_s=done["wall_s"].astype(float))
+    by_arm = _medians(done, ["name", "algo", "method", "frames"], done["wall_s"])
+    by_setting = _medians(done, ["name", "algo", "frames"], done["wall_s"])
+    per_frame = _medians(done, ["family", "algo"], done["wall_s"] / done["frames"])
+    finished_ids = set(finished["trial_id"]) if not finished.empty else set()
+
+    groups: dict[tuple[str, str, int], list[TrialSpec]] = {}
+    for s in specs:
+        groups.setdefault((display_name(s.scenario, s.params), s.algo, s.frames), []).append(s)
+    lines = []
+    for (name, algo, frames), members in groups.items():
+        family = get(members[0].scenario).family
+        seconds, bases, unpriced = 0.0, [], 0
+        pending = [s for s in members if s.trial_id not in finished_ids]
+        for s in pending:
+            for basis, price in (("arm", by_arm.get((name, algo, s.method, frames))),
+                                 ("setting", by_setting.get((name, algo, frames))),
+                                 ("family", (per_frame[(family, algo)] * frames
+                                             if (family, algo) in per_frame else None))):
+                if price is not None:
+                    seconds += price
+                    bases.append(basis)
+                    break
+            else:
+                unpriced += 1
+        lines.append(Line(name, algo, frames, len(members), len(members) - len(pending),
+                          None if pending and unpriced == len(pending) else seconds,
+                          "+".join(b for b in BASES if b in bases) or "–", unpriced))
+    return lines
+
+
+def _hours(seconds: float) -> str:
+    return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.0f} min"
+
+
+def format_estimate(lines: Iterable[Line], workers: int) -> str:
+    """The plan's table: per group, planned/done/pending and the time left at ``workers``."""
+    lines = list(lines)
+    head = ("scenario", "algo", "frames", "planned", "done", "pending",
+            f"time left @{workers} workers", "priced by")
+    rows = [(ln.name, ln.algo, f"{ln.frames:,}", str(ln.planned), str(ln.done), str(ln.pending),
+             ("–" if ln.pending == 0 else "unknown" if ln.seconds is None
+              else "≈ " + _hours(ln.seconds / workers)
+              + (f" (+{ln.unpriced} unpriced)" if ln.unpriced else "")),
+             ln.basis) for ln in lines]
+    width = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
+    out = ["  ".join(c.ljust(w) for c, w in zip(r, width)).rstrip() for r in [head, *rows]]
+    planned = sum(ln.planned for ln in lines)
+    done = sum(ln.done for ln in lines)
+    known = sum(ln.seconds or 0.0 for ln in lines)
+    unpriced = sum(ln.unpriced if ln.seconds is not None else ln.pending for ln in lines)
+    total = (f"total: {planned} trials, {done} done, {planned - done} pending; "
+             f"≈ {_hours(known / workers)} at {workers} workers")
+    if unpriced:
+        total += f", plus {unpriced} trial(s) with no finished trial to price them by"
+    return "\n".join(out + [total])

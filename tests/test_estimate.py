@@ -1,0 +1,66 @@
+"""What a plan still needs (`--dry-run`): counts, and prices from the finished trials."""
+
+from __future__ import annotations
+
+import pandas as pd
+import pytest
+
+from dio_bench.cli import main
+from dio_bench.harness.estimate import estimate, format_estimate
+from dio_bench.harness.plan import plan
+from dio_bench.report.names import display_name
+
+
+def _finished(specs, wall_s: float) -> pd.DataFrame:
+    return pd.DataFrame([{
+        "trial_id": s.trial_id, "name": display_name(s.scenario, s.params), "family": "gridworld",
+        "method": s.method, "algo": s.algo, "frames": s.frames, "wall_s": wall_s}
+        for s in specs])
+
+
+def test_pending_trials_are_priced_by_the_most_similar_finished_ones():
+    specs = plan("gridworld-intermediate", alphas=[0, 64], methods=["dio", "penalty"], seeds=4,
+                 budget="smoke")
+    none = [s for s in specs if s.method == "none"]
+    dio = [s for s in specs if s.method == "dio"]
+    # two finished none trials at 10 s and one finished dio trial at 40 s
+    finished = pd.concat([_finished(none[:2], 10.0), _finished(dio[:1], 40.0)])
+    [line] = estimate(specs, finished)
+    assert (line.planned, line.done, line.pending) == (12, 3, 9)
+    # pending: 2 none (10 s each, by arm), 3 dio (40 s, by arm), 4 penalty (by the setting's
+    # median over all its finished trials: median(10, 10, 40) = 10)
+    assert line.seconds == pytest.approx(2 * 10 + 3 * 40 + 4 * 10)
+    assert line.basis == "arm+setting" and line.unpriced == 0
+
+
+def test_an_unseen_setting_is_priced_per_frame_from_its_family_or_not_at_all():
+    small = plan("gridworld-intermediate", alphas=[0], seeds=2, budget="smoke")
+    large = plan("gridworld-large", alphas=[0], seeds=2, budget="smoke", frames=4 * small[0].frames)
+    [line] = estimate(large, _finished(small, 10.0))
+    assert line.basis == "family" and line.seconds == pytest.approx(2 * 40.0)
+    [line] = estimate(large, _finished(small, 10.0).iloc[0:0])
+    assert line.seconds is None and line.unpriced == 2
+    text = format_estimate([line], workers=2)
+    assert "unknown" in text and "plus 2 trial(s) with no finished trial" in text
+
+
+def test_the_time_left_is_shared_by_the_workers():
+    specs = plan("gridworld-intermediate", alphas=[0], seeds=4, budget="smoke")
+    lines = estimate(specs, _finished(specs[:1], 600.0))
+    assert "≈ 30 min at 1 workers" in format_estimate(lines, 1)  # 3 pending × 10 min
+    assert "≈ 15 min at 2 workers" in format_estimate(lines, 2)
+    assert "total: 4 trials, 1 done, 3 pending" in format_estimate(lines, 2)
+
+
+def test_dry_run_trains_nothing_and_creates_no_store(tmp_path, capsys):
+    results = tmp_path / "r.sqlite"
+    assert main(["run", "gridworld-intermediate", "--budget", "smoke", "--seeds", "2",
+                 "--methods", "dio", "penalty", "--results", str(results), "--dry-run"]) == 0
+    out = capsys.readouterr().out
+    assert "gridworld-intermediate" in out and "total: 6 trials, 0 done, 6 pending" in out
+    assert not results.exists()
+    assert main(["paper", "--budget", "smoke", "--results", str(results),
+                 "--export", str(tmp_path / "t.csv"), "--out", str(tmp_path / "p"),
+                 "--dry-run"]) == 0
+    assert "pending" in capsys.readouterr().out
+    assert not results.exists() and not (tmp_path / "p").exists()
