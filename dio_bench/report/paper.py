@@ -129,42 +129,47 @@ def _fmt(metric: str) -> str:
     return "{:+.0f}" if metric.startswith("train") else "{:+.3f}"
 
 
-def _decide(claim: Claim, df: pd.DataFrame) -> tuple[str, str, float]:
-    """(verdict before correction, the deciding number, its raw p) of one claim."""
-    g = _ppo(df, claim.density, claim.algo)
-    lower = claim.direction == "lower"
-    if claim.kind == "algorithm":
-        if g.empty:
-            return "no data yet", f"no {claim.algo} trials at this density", np.nan
-        base = _dio_at(g, 0.0)
-        best = None
-        for alpha in sorted(set(g.loc[g["method"] == "dio", "alpha"])):
-            diff, p = _test(_dio_at(g, alpha), base, claim.metric)
-            dep, p_dep = _test(_dio_at(g, alpha), base, "deploy_success")
-            if diff.n and (best is None or p < best[1]):
-                best = (alpha, p, diff, dep, p_dep)
-        if best is None:
-            return "no data yet", f"no paired {claim.algo} dio and none trials", np.nan
-        alpha, p, diff, dep, p_dep = best
-        beta = float(_dio_at(g, alpha)["beta"].iloc[0])
-        improves = (diff.point < 0) == lower
-        text = (f"{claim.algo} dio β = {beta:g} − none: train failures "
-                f"{diff.cell(_fmt(claim.metric))}, p = {p:.3g}; deploy success "
-                f"{dep.cell('{:+.3f}')}, p = {p_dep:.3g} (the β with the smallest p)")
-        return ("holds" if improves else "contradicted"), text, p
+Verdict = tuple[str, str, float]
+
+
+def _decide_algorithm(claim: Claim, g: pd.DataFrame) -> Verdict:
+    """DIO works with this algorithm: some β has fewer training failures than its α = 0."""
+    if g.empty:
+        return "no data yet", f"no {claim.algo} trials at this density", np.nan
+    base = _dio_at(g, 0.0)
+    best = None
+    for alpha in sorted(set(g.loc[g["method"] == "dio", "alpha"])):
+        diff, p = _test(_dio_at(g, alpha), base, claim.metric)
+        dep, p_dep = _test(_dio_at(g, alpha), base, "deploy_success")
+        if diff.n and (best is None or p < best[1]):
+            best = (alpha, p, diff, dep, p_dep)
+    if best is None:
+        return "no data yet", f"no paired {claim.algo} dio and none trials", np.nan
+    alpha, p, diff, dep, p_dep = best
+    beta = float(_dio_at(g, alpha)["beta"].iloc[0])
+    improves = (diff.point < 0) == (claim.direction == "lower")
+    text = (f"{claim.algo} dio β = {beta:g} − none: train failures "
+            f"{diff.cell(_fmt(claim.metric))}, p = {p:.3g}; deploy success "
+            f"{dep.cell('{:+.3f}')}, p = {p_dep:.3g} (the β with the smallest p)")
+    return ("holds" if improves else "contradicted"), text, p
+
+
+def _decide_vs_none(claim: Claim, g: pd.DataFrame) -> Verdict:
+    """The claimed α moves the metric in the claimed direction against α = 0."""
+    diff, p = _test(_dio_at(g, claim.alpha), _dio_at(g, 0.0), claim.metric)
+    improves = (diff.point < 0) == (claim.direction == "lower")
+    return (("holds" if improves else "contradicted"),
+            f"α = {claim.alpha:g} − α = 0: {claim.metric} {diff.cell(_fmt(claim.metric))}, "
+            f"p = {p:.3g}", p)
+
+
+def _decide_extreme(claim: Claim, g: pd.DataFrame) -> Verdict:
+    """The claimed α is the most extreme of the paper's α values, separated from the
+    runner-up."""
     arm = _dio_at(g, claim.alpha)
-    if arm.empty or _dio_at(g, 0.0).empty:
-        return "no data yet", f"α = {claim.alpha:g} or α = 0 not run at this density", np.nan
-    if claim.kind == "vs_none":
-        diff, p = _test(arm, _dio_at(g, 0.0), claim.metric)
-        improves = (diff.point < 0) == lower
-        return (("holds" if improves else "contradicted"),
-                f"α = {claim.alpha:g} − α = 0: {claim.metric} {diff.cell(_fmt(claim.metric))}, "
-                f"p = {p:.3g}", p)
-    # extreme: the claimed arm must be the most extreme, and separated from the runner-up
     iqm = {a: stats.iqm(_dio_at(g, a)[claim.metric].tolist()).point for a in PAPER_ALPHAS
            if not _dio_at(g, a).empty}
-    order = sorted(iqm, key=lambda a: iqm[a], reverse=not lower)
+    order = sorted(iqm, key=lambda a: iqm[a], reverse=claim.direction != "lower")
     top, runner = order[0], (order[1] if len(order) > 1 else None)
     if runner is None:
         return "no data yet", "one α arm only", np.nan
@@ -177,6 +182,19 @@ def _decide(claim: Claim, df: pd.DataFrame) -> tuple[str, str, float]:
     diff, p = _test(arm, _dio_at(g, runner), claim.metric)
     return ("holds", f"α = {claim.alpha:g} − runner-up α = {runner:g}: "
             f"{diff.cell(_fmt(claim.metric))}, p = {p:.3g} (IQM {ranking})", p)
+
+
+_DECIDE = {"algorithm": _decide_algorithm, "vs_none": _decide_vs_none,
+           "extreme": _decide_extreme}
+
+
+def _decide(claim: Claim, df: pd.DataFrame) -> Verdict:
+    """(verdict before correction, the deciding number, its raw p) of one claim."""
+    g = _ppo(df, claim.density, claim.algo)
+    if claim.kind != "algorithm" and (_dio_at(g, claim.alpha).empty
+                                      or _dio_at(g, 0.0).empty):
+        return "no data yet", f"α = {claim.alpha:g} or α = 0 not run at this density", np.nan
+    return _DECIDE[claim.kind](claim, g)
 
 
 def verdicts(df: pd.DataFrame) -> pd.DataFrame:
