@@ -54,8 +54,8 @@ class Line:
 def _medians(done: pd.DataFrame, keys: list[str], value: pd.Series) -> dict[tuple, float]:
     if done.empty:
         return {}
-    return {k if isinstance(k, tuple) else (k,): float(v)
-            for k, v in value.groupby([done[c] for c in keys]).median().items()}
+    # grouped by two keys or more: every key is a tuple
+    return {k: float(v) for k, v in value.groupby([done[c] for c in keys]).median().items()}
 
 
 def estimate(specs: Sequence[TrialSpec], finished: pd.DataFrame) -> list[Line]:
@@ -114,7 +114,7 @@ def format_estimate(lines: Iterable[Line], workers: int) -> str:
     planned = sum(ln.planned for ln in lines)
     done = sum(ln.done for ln in lines)
     known = sum(ln.seconds or 0.0 for ln in lines)
-    unpriced = sum(ln.unpriced if ln.seconds is not None else ln.pending for ln in lines)
+    unpriced = sum(ln.unpriced for ln in lines)
     total = (f"total: {planned} trials, {done} done, {planned - done} pending; "
              f"≈ {_hours(known / workers)} at {workers} workers")
     if unpriced:
