@@ -291,7 +291,7 @@ def test_scenarios_registered():
     for name, size, density in [
         ("gridworld-minimal", 8, 0.05), ("gridworld-intermediate", 8, 0.10),
         ("gridworld-dense", 8, 0.20), ("gridworld-large", 16, 0.10),
-        ("gridworld-paper", 100, 0.10),
+        ("gridworld-paper", 100, 0.10), ("gridworld-xl", 24, 0.10),
     ]:
         s = reg[name]
         assert s.family == "gridworld" and s.params == {"size": size, "density": density}
@@ -300,6 +300,8 @@ def test_scenarios_registered():
         assert s.rules.name == "dynamic_obstacles.pl" and s.rules.exists()
         env = s.env()
         assert isinstance(env, GridworldEnv) and env.size == size
+    # gridworld-xl is registered from its own module, but its code is gridworld.py's
+    assert reg["gridworld-xl"].source_sha == reg["gridworld-large"].source_sha
     s = reg["gridworld-intermediate"].with_params(density=0.3)
     env = s.env()
     env.reset(seed=0)

@@ -10,7 +10,8 @@ import pytest
 
 from dio_bench.cli import main
 from dio_bench.harness.plan import PAPER_ALPHAS
-from dio_bench.report.paper import CLAIMS, paper_format, paper_plan, report, verdicts
+from dio_bench.report.paper import (CLAIMS, _learners, paper_format, paper_plan, report,
+                                    verdicts)
 
 
 def rows(seeds: int, failures: dict[float, float], density: float = 0.1, noise: float = 0.0,
@@ -85,12 +86,20 @@ def test_the_plan_is_the_papers_grid_under_the_protocol():
     seeds = {s.seed for s in specs if s.scenario == "gridworld-intermediate"}
     assert seeds == set(range(20))
     assert {s.seed for s in specs if s.scenario == "gridworld-paper"} == {0, 1}
-    large = {(s.method, Path(s.rules).name if s.rules else "") for s in specs
-             if s.scenario == "gridworld-large"}
-    assert large == {("none", ""), ("dio", "dynamic_obstacles.pl"),
-                     ("dio", "dynamic_obstacles_progress.pl"),
-                     ("potential", "dynamic_obstacles_progress.pl")}
+    for grid in ("gridworld-large", "gridworld-xl"):
+        large = {(s.method, Path(s.rules).name if s.rules else "") for s in specs
+                 if s.scenario == grid}
+        assert large == {("none", ""), ("dio", "dynamic_obstacles.pl"),
+                         ("dio", "dynamic_obstacles_progress.pl"),
+                         ("potential", "dynamic_obstacles_progress.pl")}
     assert len({s.trial_id for s in specs}) == len(specs)
+
+
+def test_seeds_that_learn_are_counted_per_arm():
+    df = rows(4, {0.0: 5000, 1.0: 4000}, crash={0.0: 0.9, 1.0: 0.2})
+    df.loc[(df["alpha"] == 0.0) & (df["seed"] == 3), "deploy_success"] = 0.5  # at the bar
+    assert _learners(df) == ("Seeds that learn (deployment success ≥ 50%): "
+                             "dio dynamic_obstacles β=0.015625: 4 of 4; none: 1 of 4.")
 
 
 def test_report_without_trials_says_so():

@@ -35,9 +35,12 @@ PAPER_TABLES = {
 }
 #: seeds of the paper's literal 100×100 setting ("a few", to show what happens there)
 LARGE_SEEDS = 2
-#: the large-grid study: a 16×16 room where plain PPO is slow to find the goal, the crash
-#: pack and the progress pack (crash + "this move brings the agent closer"), dio vs potential
-LARGE = "gridworld-large"
+#: the large-grid study: rooms where plain PPO is slow (16×16) or fails (24×24) to find the
+#: goal, the crash pack and the progress pack (crash + "this move brings the agent closer"),
+#: dio vs potential
+LARGE_GRIDS = {"gridworld-large": "16×16", "gridworld-xl": "24×24"}
+#: a seed "learns" when its deployed policy reaches the goal in at least this share of episodes
+LEARNS = 0.5
 PROGRESS_PACK = "dynamic_obstacles_progress.pl"
 ALPHA = 0.05
 
@@ -60,9 +63,10 @@ def paper_plan(budget: str = "full", seeds: int | None = None) -> list[TrialSpec
                   seeds=min(seeds or LARGE_SEEDS, LARGE_SEEDS))
     # where knowledge might turn a failing task into one that learns, and where shaping that
     # is not potential-based can be farmed (stepping back and forth re-earns `progress`)
-    specs += plan(LARGE, betas=[0.0, 1.0], methods=["dio"], budget=budget, seeds=seeds)
-    specs += plan(LARGE, betas=[1.0], methods=["dio", "potential"], rules=_progress_pack(),
-                  budget=budget, seeds=seeds)
+    for grid in LARGE_GRIDS:
+        specs += plan(grid, betas=[0.0, 1.0], methods=["dio"], budget=budget, seeds=seeds)
+        specs += plan(grid, betas=[1.0], methods=["dio", "potential"], rules=_progress_pack(),
+                      budget=budget, seeds=seeds)
     unique = {s.trial_id: s for s in specs}
     return sorted(unique.values(), key=lambda s: (s.seed, s.scenario, s.algo, s.method, s.alpha))
 
@@ -291,19 +295,21 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
     else:
         cells, _ = section(large)
         parts += [cells_markdown(cells, METRICS), ""]
-    parts += ["## Where knowledge helps, and where shaping is gamed (16×16)", "",
-              f"`{LARGE}` (16×16, 10% obstacles): `none`; `dio` with the crash pack; `dio` and "
-              f"`potential` with `{PROGRESS_PACK}` (crash, and +1 for a move towards the goal), "
-              "β = 1. DIO's term is not potential-based, so a policy can earn `progress` again "
-              "and again by stepping back and forth; `potential` (F = γΦ(s′) − Φ(s)) cannot "
-              "be farmed that way. Deployment timeouts are where farming shows.", ""]
-    large16 = df[df["name"] == LARGE]
-    if large16.empty:
-        parts += ["Not run yet.", ""]
-    else:
-        cells, comps = section(large16)
+    parts += ["## Where knowledge helps, and where shaping is gamed (larger rooms)", "",
+              "10% obstacles: `none`; `dio` with the crash pack; `dio` and `potential` with "
+              f"`{PROGRESS_PACK}` (crash, and +1 for a move towards the goal), β = 1. DIO's "
+              "term is not potential-based, so a policy can earn `progress` again and again by "
+              "stepping back and forth; `potential` (F = γΦ(s′) − Φ(s)) cannot be farmed that "
+              "way. Deployment timeouts are where farming shows.", ""]
+    for grid, size in LARGE_GRIDS.items():
+        g = df[df["name"] == grid]
+        parts += [f"### `{grid}` ({size})", ""]
+        if g.empty:
+            parts += ["Not run yet.", ""]
+            continue
+        cells, comps = section(g)
         parts += [cells_markdown(cells, METRICS), "", comparisons_markdown(comps), "",
-                  _farming(large16), ""]
+                  _learners(g), "", _farming(g), ""]
     if figures_dir is not None:
         parts += ["## Figures (the paper's Figs. 8–13, over seeds)", ""]
         for density, word in DENSITIES.items():
@@ -316,6 +322,17 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
                     parts.append(f"- {word}, {what}: [{path.name}](figures/{path.name})")
         parts.append("")
     return "\n".join(parts)
+
+
+def _learners(g: pd.DataFrame) -> str:
+    """Per arm, how many seeds learn the task: the failing-to-learning question is about
+    seeds, which an IQM over a bimodal arm hides."""
+    counts = []
+    for (method, rules, beta), arm in g.groupby(
+            ["method", g["rules"].fillna(""), "beta"], sort=True):
+        name = "none" if method == "none" else f"{method} {rules.removesuffix('.pl')} β={beta:g}"
+        counts.append(f"{name}: {int((arm['deploy_success'] >= LEARNS).sum())} of {len(arm)}")
+    return (f"Seeds that learn (deployment success ≥ {LEARNS:.0%}): " + "; ".join(counts) + ".")
 
 
 def _farming(g: pd.DataFrame) -> str:
