@@ -89,6 +89,8 @@ def test_the_plan_is_the_papers_grid_under_the_protocol():
     for grid in ("gridworld-large", "gridworld-xl"):
         large = {(s.method, Path(s.rules).name if s.rules else "") for s in specs
                  if s.scenario == grid}
+        # 10 seeds: 5 pairs cannot reach p < 0.05 with a signed-rank test
+        assert {s.seed for s in specs if s.scenario == grid} == set(range(10))
         assert large == {("none", ""), ("dio", "dynamic_obstacles.pl"),
                          ("dio", "dynamic_obstacles_progress.pl"),
                          ("potential", "dynamic_obstacles_progress.pl")}

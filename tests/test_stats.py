@@ -74,3 +74,12 @@ def test_signed_rank_test():
     assert signed_rank_p(y + 2.0, y) < 0.001
     assert signed_rank_p(y, y) == 1.0
     assert np.isnan(signed_rank_p([1.0], [2.0]))
+
+
+@pytest.mark.parametrize("n", [3, 5, 6, 10])
+def test_smallest_p_is_what_n_pairs_of_one_sign_give(n):
+    from dio_bench.report.stats import smallest_p
+
+    one_sign = np.arange(1.0, n + 1)  # distinct differences, all positive
+    assert signed_rank_p(one_sign, np.zeros(n)) == pytest.approx(smallest_p(n))
+    assert (smallest_p(n) < 0.05) == (n >= 6)

@@ -41,6 +41,9 @@ LARGE_SEEDS = 2
 LARGE_GRIDS = {"gridworld-large": "16×16", "gridworld-xl": "24×24"}
 #: a seed "learns" when its deployed policy reaches the goal in at least this share of episodes
 LEARNS = 0.5
+#: seeds of the large-grid study per budget (else the budget's): the rooms' `full` budget has 5,
+#: and with 5 pairs no two-sided signed-rank p falls below 0.0625, so nothing could be decided
+STUDY_SEEDS = {"full": 10}
 PROGRESS_PACK = "dynamic_obstacles_progress.pl"
 ALPHA = 0.05
 
@@ -63,10 +66,11 @@ def paper_plan(budget: str = "full", seeds: int | None = None) -> list[TrialSpec
                   seeds=min(seeds or LARGE_SEEDS, LARGE_SEEDS))
     # where knowledge might turn a failing task into one that learns, and where shaping that
     # is not potential-based can be farmed (stepping back and forth re-earns `progress`)
+    study = dict(budget=budget, seeds=seeds or STUDY_SEEDS.get(budget))
     for grid in LARGE_GRIDS:
-        specs += plan(grid, betas=[0.0, 1.0], methods=["dio"], budget=budget, seeds=seeds)
+        specs += plan(grid, betas=[0.0, 1.0], methods=["dio"], **study)
         specs += plan(grid, betas=[1.0], methods=["dio", "potential"], rules=_progress_pack(),
-                      budget=budget, seeds=seeds)
+                      **study)
     unique = {s.trial_id: s for s in specs}
     return sorted(unique.values(), key=lambda s: (s.seed, s.scenario, s.algo, s.method, s.alpha))
 
@@ -347,9 +351,12 @@ def _farming(g: pd.DataFrame) -> str:
         return "Farming test: no paired seeds yet."
     decided = p < ALPHA
     lean = "more" if diff.point > 0 else "fewer"
+    floor = stats.smallest_p(diff.n)
+    why = (f" (with {diff.n} paired seeds no signed-rank p falls below {floor:.3g})"
+           if floor >= ALPHA else "")
     return (f"Farming test (dio − potential, progress pack, deployment timeouts): "
             f"{diff.cell('{:+.3f}')}, Wilcoxon p = {p:.3g}: dio times out {lean} than potential"
-            + ("" if decided else " — not decided at p < 0.05") + ".")
+            + ("" if decided else f" — not decided at p < 0.05{why}") + ".")
 
 
 def figures(df: pd.DataFrame, budget: str, out: Path) -> list[Path]:

@@ -143,6 +143,12 @@ def signed_rank_p(a: np.ndarray, b: np.ndarray) -> float:
     return float(stats.wilcoxon(d, zero_method="zsplit", alternative="two-sided").pvalue)
 
 
+def smallest_p(n: int) -> float:
+    """The smallest two-sided signed-rank p that ``n`` pairs can give (all differences of one
+    sign): below ``alpha`` only from this many pairs on, whatever the effect."""
+    return 2.0 / 2.0**n
+
+
 def holm(pvalues: Sequence[float]) -> list[float]:
     """Holm–Bonferroni adjusted p-values (NaN entries are left out of the family and kept)."""
     p = np.asarray(pvalues, dtype=float)
