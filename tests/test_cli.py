@@ -28,8 +28,7 @@ def test_list_shows_scenarios_budgets_and_rule_packs(capsys):
     out = capsys.readouterr().out
     for name in ("gridworld-minimal", "gridworld-intermediate", "gridworld-dense",
                  "gridworld-large", "gridworld-paper", "gridworld-xl", "smoke", "nightly",
-                 "full",
-                 "dynamic_obstacles.pl", "dynamic_obstacles_progress.pl"):
+                 "full", "dynamic_obstacles.pl", "dynamic_obstacles_progress.pl"):
         assert name in out
 
 

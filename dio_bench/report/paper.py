@@ -21,8 +21,9 @@ import pandas as pd
 from dio_bench.harness.plan import PAPER_ALPHAS, plan
 from dio_bench.harness.spec import TrialSpec
 from dio_bench.report import stats
-from dio_bench.report.leaderboard import (METRICS, by_seed, cells_markdown,
+from dio_bench.report.leaderboard import (ARM, METRICS, by_seed, cells_markdown,
                                           comparisons_markdown, section)
+from dio_bench.scenarios import get
 
 DENSITIES = {0.05: "minimal", 0.1: "intermediate"}
 SCENARIOS = {0.05: "gridworld-minimal", 0.1: "gridworld-intermediate"}
@@ -38,7 +39,7 @@ LARGE_SEEDS = 2
 #: the large-grid study: rooms where plain PPO is slow (16×16) or fails (24×24) to find the
 #: goal, the crash pack and the progress pack (crash + "this move brings the agent closer"),
 #: dio vs potential
-LARGE_GRIDS = {"gridworld-large": "16×16", "gridworld-xl": "24×24"}
+LARGE_GRIDS = ("gridworld-large", "gridworld-xl")
 #: a seed "learns" when its deployed policy reaches the goal in at least this share of episodes
 LEARNS = 0.5
 #: seeds of the large-grid study per budget (else the budget's): the rooms' `full` budget has 5,
@@ -305,9 +306,10 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
               "term is not potential-based, so a policy can earn `progress` again and again by "
               "stepping back and forth; `potential` (F = γΦ(s′) − Φ(s)) cannot be farmed that "
               "way. Deployment timeouts are where farming shows.", ""]
-    for grid, size in LARGE_GRIDS.items():
+    for grid in LARGE_GRIDS:
         g = df[df["name"] == grid]
-        parts += [f"### `{grid}` ({size})", ""]
+        size = get(grid).params["size"]
+        parts += [f"### `{grid}` ({size}×{size})", ""]
         if g.empty:
             parts += ["Not run yet.", ""]
             continue
@@ -332,8 +334,8 @@ def _learners(g: pd.DataFrame) -> str:
     """Per arm, how many seeds learn the task: the failing-to-learning question is about
     seeds, which an IQM over a bimodal arm hides."""
     counts = []
-    for (method, rules, beta), arm in g.groupby(
-            ["method", g["rules"].fillna(""), "beta"], sort=True):
+    for (method, rules, _, _), arm in g.groupby(ARM, sort=True, dropna=False):
+        beta = float(arm["beta"].iloc[0])
         name = "none" if method == "none" else f"{method} {rules.removesuffix('.pl')} β={beta:g}"
         counts.append(f"{name}: {int((arm['deploy_success'] >= LEARNS).sum())} of {len(arm)}")
     return (f"Seeds that learn (deployment success ≥ {LEARNS:.0%}): " + "; ".join(counts) + ".")
