@@ -40,3 +40,14 @@ def test_cells_comparisons_and_best_weight():
     assert "at β = 10: train failures @100% fewer than `none`" in said
     # identical deployment everywhere: nothing separates, and the page says so
     assert "no β separates deploy success from `none`" in said
+    assert "can be decided" not in said  # 8 pairs, 4 tests: a Holm p can reach 0.031
+
+
+def test_a_section_too_small_to_decide_says_so():
+    df = rows()
+    _, comps = section(df[df["seed"] < 5])
+    said = findings(comps)
+    # 5 pairs give p >= 0.0625 even before Holm: the clear effect at beta 10 cannot be decided
+    assert said[0] == ("Nothing in this section can be decided yet: with 5 paired seeds and "
+                       "4 tests no Holm-corrected signed-rank p falls below 0.25.")
+    assert not any("fewer than `none`" in s for s in said)

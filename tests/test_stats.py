@@ -83,3 +83,15 @@ def test_smallest_p_is_what_n_pairs_of_one_sign_give(n):
     one_sign = np.arange(1.0, n + 1)  # distinct differences, all positive
     assert signed_rank_p(one_sign, np.zeros(n)) == pytest.approx(smallest_p(n))
     assert (smallest_p(n) < 0.05) == (n >= 6)
+
+
+def test_undecidable_names_the_floor_only_when_it_blocks_alpha():
+    from dio_bench.report.stats import undecidable
+
+    assert undecidable(5) == "with 5 paired seeds no signed-rank p falls below 0.0625"
+    assert undecidable(6) == ""  # 0.03125 < 0.05
+    # Holm multiplies the family's smallest p by the number of tests
+    assert undecidable(6, tests=2) == ("with 6 paired seeds and 2 tests no Holm-corrected "
+                                       "signed-rank p falls below 0.0625")
+    assert undecidable(10, tests=36).endswith("falls below 0.0703")
+    assert undecidable(20, tests=36) == ""

@@ -20,7 +20,7 @@ import numpy as np
 import pandas as pd
 
 from dio_bench.report import stats
-from dio_bench.report.stats import Estimate
+from dio_bench.report.stats import ALPHA, Estimate
 
 
 @dataclass(frozen=True)
@@ -58,7 +58,6 @@ SECTION = ["name", "algo", "hyperparams", "budget", "frames"]
 ARM = ["method", "rules", "alpha", "tau"]
 #: the baselines every arm is compared with: none, and penalty at the same weight
 BASELINES = ("none", "penalty")
-ALPHA = 0.05
 
 
 def extra_metrics(df: pd.DataFrame) -> list[Metric]:
@@ -197,6 +196,11 @@ def findings(comps: pd.DataFrame) -> list[str]:
     out = []
     if comps.empty:
         return out
+    tested = comps[comps["p"].notna()]
+    if not tested.empty:
+        why = stats.undecidable(max(d.n for d in tested["diff"]), tests=len(tested))
+        if why:
+            out.append(f"Nothing in this section can be decided yet: {why}.")
     comps = comps.assign(arm=[_arm(c) for _, c in comps.iterrows()])
     for (method, rules), g in comps[comps["baseline"] == "none"].groupby(["arm", "rules"]):
         for metric, better_word, worse_word in (("train_failure", "fewer", "more"),

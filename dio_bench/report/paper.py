@@ -21,6 +21,7 @@ import pandas as pd
 from dio_bench.harness.plan import PAPER_ALPHAS, plan
 from dio_bench.harness.spec import TrialSpec
 from dio_bench.report import stats
+from dio_bench.report.stats import ALPHA
 from dio_bench.report.leaderboard import (ARM, METRICS, by_seed, cells_markdown,
                                           comparisons_markdown, section)
 from dio_bench.scenarios import get
@@ -46,7 +47,6 @@ LEARNS = 0.5
 #: and with 5 pairs no two-sided signed-rank p falls below 0.0625, so nothing could be decided
 STUDY_SEEDS = {"full": 10}
 PROGRESS_PACK = "dynamic_obstacles_progress.pl"
-ALPHA = 0.05
 
 
 def _progress_pack() -> Path:
@@ -353,9 +353,8 @@ def _farming(g: pd.DataFrame) -> str:
         return "Farming test: no paired seeds yet."
     decided = p < ALPHA
     lean = "more" if diff.point > 0 else "fewer"
-    floor = stats.smallest_p(diff.n)
-    why = (f" (with {diff.n} paired seeds no signed-rank p falls below {floor:.3g})"
-           if floor >= ALPHA else "")
+    why = stats.undecidable(diff.n)
+    why = f" ({why})" if why else ""
     return (f"Farming test (dio − potential, progress pack, deployment timeouts): "
             f"{diff.cell('{:+.3f}')}, Wilcoxon p = {p:.3g}: dio times out {lean} than potential"
             + ("" if decided else f" — not decided at p < 0.05{why}") + ".")

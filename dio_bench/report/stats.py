@@ -26,6 +26,8 @@ from scipy import stats
 
 REPS = 2000
 SEED = 20221214
+#: the significance level every decision in the reports uses
+ALPHA = 0.05
 
 
 @dataclass(frozen=True)
@@ -147,6 +149,18 @@ def smallest_p(n: int) -> float:
     """The smallest two-sided signed-rank p that ``n`` pairs can give (all differences of one
     sign): below ``alpha`` only from this many pairs on, whatever the effect."""
     return 2.0 / 2.0**n
+
+
+def undecidable(n: int, tests: int = 1, alpha: float = ALPHA) -> str:
+    """Why no test of ``n`` pairs among ``tests`` Holm-corrected ones can reach ``alpha`` ('' when
+    one can): Holm multiplies the family's smallest p by ``tests``, and that p is at best
+    :func:`smallest_p`. Says so, rather than letting "not separated" read as "no effect"."""
+    floor = min(1.0, tests * smallest_p(n))
+    if floor < alpha:
+        return ""
+    among = f" and {tests} tests" if tests > 1 else ""
+    kind = "Holm-corrected signed-rank" if tests > 1 else "signed-rank"
+    return f"with {n} paired seeds{among} no {kind} p falls below {floor:.3g}"
 
 
 def holm(pvalues: Sequence[float]) -> list[float]:
