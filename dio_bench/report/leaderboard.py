@@ -46,6 +46,16 @@ METRICS = [
     Metric("deploy_spl", "deploy SPL", "{:.3f}", False),
     Metric("deploy_return", "deploy return", "{:.3f}", False),
 ]
+_BY_COLUMN = {m.column: m for m in METRICS}
+
+
+def difference_fmt(column: str) -> str:
+    """How a difference of ``column`` is written: its metric's format, signed (``{:.3f}`` for a
+    column that is not one of :data:`METRICS`)."""
+    m = _BY_COLUMN.get(column)
+    return (m.fmt if m else "{:.3f}").replace("{:", "{:+", 1)
+
+
 #: scenario-specific deployment means (from ``step_metrics``/``final_metrics``) shown when present
 EXTRA_PREFIX = "deploy_"
 _KNOWN = {m.column for m in METRICS} | {
@@ -158,7 +168,7 @@ def comparisons_markdown(comps: pd.DataFrame) -> str:
         diff: Estimate = c["diff"]
         lines.append("| " + " | ".join([
             _arm(c), c["rules"] or "–", f"{c['beta']:g}", c["baseline"], c["title"],
-            diff.cell("{:+.3f}" if "success" in c["metric"] else "{:+.0f}"),
+            diff.cell(difference_fmt(c["metric"])),
             c["poi"].cell("{:.2f}"), _p(c["p_holm"])]) + " |")
     return "\n".join(lines)
 
@@ -181,9 +191,9 @@ def best_arms_markdown(cells: pd.DataFrame, comps: pd.DataFrame) -> str:
             continue
         arm = _arm({"method": method, "tau": best.tau})
         weight = f"τ = {best.tau:g}" if not pd.isna(best.tau) else f"β = {best.beta:g}"
-        cell = lambda m, fmt: by[m]["diff"].cell(fmt) if m in by else "–"
+        cell = lambda m: by[m]["diff"].cell(difference_fmt(m)) if m in by else "–"
         rows.append(f"| {arm} | {rules or '–'} | {weight} | "
-                    f"{cell('train_failure', '{:+.0f}')} | {cell('deploy_success', '{:+.3f}')} |")
+                    f"{cell('train_failure')} | {cell('deploy_success')} |")
     if not rows:
         return ""
     head = ["method", "rules", "best weight", "train failures @100% − none",
@@ -222,8 +232,7 @@ def findings(comps: pd.DataFrame) -> list[str]:
             for _, r in sig.iterrows():
                 d: Estimate = r["diff"]
                 improves = (d.point < 0) == bool(r["lower_is_better"])
-                fmt = "{:+.3f}" if "success" in metric else "{:+.0f}"
                 out.append(f"`{method}` ({rules}) at β = {r['beta']:g}: {title} "
                            f"{better_word if improves else worse_word} than `none` "
-                           f"({d.cell(fmt)}, Holm p = {_p(r['p_holm'])}).")
+                           f"({d.cell(difference_fmt(metric))}, Holm p = {_p(r['p_holm'])}).")
     return out

@@ -23,7 +23,7 @@ from dio_bench.harness.spec import TrialSpec
 from dio_bench.report import stats
 from dio_bench.report.stats import ALPHA
 from dio_bench.report.leaderboard import (ARM, METRICS, by_seed, cells_markdown,
-                                          comparisons_markdown, section)
+                                          comparisons_markdown, difference_fmt, section)
 from dio_bench.scenarios import get
 
 DENSITIES = {0.05: "minimal", 0.1: "intermediate"}
@@ -134,10 +134,6 @@ def _test(a: pd.DataFrame, b: pd.DataFrame, metric: str) -> tuple[stats.Estimate
     return stats.paired_difference(x, y), stats.signed_rank_p(x, y)
 
 
-def _fmt(metric: str) -> str:
-    return "{:+.0f}" if metric.startswith("train") else "{:+.3f}"
-
-
 Verdict = tuple[str, str, float]
 
 
@@ -158,8 +154,9 @@ def _decide_algorithm(claim: Claim, g: pd.DataFrame) -> Verdict:
     beta = float(_dio_at(g, alpha)["beta"].iloc[0])
     improves = (diff.point < 0) == (claim.direction == "lower")
     text = (f"{claim.algo} dio β = {beta:g} − none: train failures "
-            f"{diff.cell(_fmt(claim.metric))}, p = {p:.3g}; deploy success "
-            f"{dep.cell('{:+.3f}')}, p = {p_dep:.3g} (the β with the smallest p)")
+            f"{diff.cell(difference_fmt(claim.metric))}, p = {p:.3g}; deploy success "
+            f"{dep.cell(difference_fmt('deploy_success'))}, p = {p_dep:.3g} "
+            "(the β with the smallest p)")
     return ("holds" if improves else "contradicted"), text, p
 
 
@@ -168,8 +165,8 @@ def _decide_vs_none(claim: Claim, g: pd.DataFrame) -> Verdict:
     diff, p = _test(_dio_at(g, claim.alpha), _dio_at(g, 0.0), claim.metric)
     improves = (diff.point < 0) == (claim.direction == "lower")
     return (("holds" if improves else "contradicted"),
-            f"α = {claim.alpha:g} − α = 0: {claim.metric} {diff.cell(_fmt(claim.metric))}, "
-            f"p = {p:.3g}", p)
+            f"α = {claim.alpha:g} − α = 0: {claim.metric} "
+            f"{diff.cell(difference_fmt(claim.metric))}, p = {p:.3g}", p)
 
 
 def _decide_extreme(claim: Claim, g: pd.DataFrame) -> Verdict:
@@ -186,11 +183,11 @@ def _decide_extreme(claim: Claim, g: pd.DataFrame) -> Verdict:
     if top != claim.alpha:
         diff, p = _test(_dio_at(g, top), arm, claim.metric)
         return ("contradicted", f"α = {top:g} is the most extreme, not α = {claim.alpha:g} "
-                f"(α = {top:g} − α = {claim.alpha:g}: {diff.cell(_fmt(claim.metric))}, "
-                f"p = {p:.3g}; IQM {ranking})", p)
+                f"(α = {top:g} − α = {claim.alpha:g}: "
+                f"{diff.cell(difference_fmt(claim.metric))}, p = {p:.3g}; IQM {ranking})", p)
     diff, p = _test(arm, _dio_at(g, runner), claim.metric)
     return ("holds", f"α = {claim.alpha:g} − runner-up α = {runner:g}: "
-            f"{diff.cell(_fmt(claim.metric))}, p = {p:.3g} (IQM {ranking})", p)
+            f"{diff.cell(difference_fmt(claim.metric))}, p = {p:.3g} (IQM {ranking})", p)
 
 
 _DECIDE = {"algorithm": _decide_algorithm, "vs_none": _decide_vs_none,
@@ -356,7 +353,8 @@ def _farming(g: pd.DataFrame) -> str:
     why = stats.undecidable(diff.n)
     why = f" ({why})" if why else ""
     return (f"Farming test (dio − potential, progress pack, deployment timeouts): "
-            f"{diff.cell('{:+.3f}')}, Wilcoxon p = {p:.3g}: dio times out {lean} than potential"
+            f"{diff.cell(difference_fmt('deploy_timeout'))}, Wilcoxon p = {p:.3g}: "
+            f"dio times out {lean} than potential"
             + ("" if decided else f" — not decided at p < 0.05{why}") + ".")
 
 
