@@ -10,8 +10,8 @@ import pytest
 
 from dio_bench.cli import main
 from dio_bench.harness.plan import PAPER_ALPHAS
-from dio_bench.report.paper import (CLAIMS, _learners, paper_format, paper_plan, report,
-                                    verdicts)
+from dio_bench.report.paper import (CLAIMS, _learners, _progress_used, paper_format, paper_plan,
+                                    report, verdicts)
 
 
 def rows(seeds: int, failures: dict[float, float], density: float = 0.1, noise: float = 0.0,
@@ -93,7 +93,8 @@ def test_the_plan_is_the_papers_grid_under_the_protocol():
         assert {s.seed for s in specs if s.scenario == grid} == set(range(10))
         assert large == {("none", ""), ("dio", "dynamic_obstacles.pl"),
                          ("dio", "dynamic_obstacles_progress.pl"),
-                         ("potential", "dynamic_obstacles_progress.pl")}
+                         ("potential", "dynamic_obstacles_progress.pl"),
+                         ("potential", "dynamic_obstacles.pl")}
     assert len({s.trial_id for s in specs}) == len(specs)
 
 
@@ -102,6 +103,26 @@ def test_seeds_that_learn_are_counted_per_arm():
     df.loc[(df["alpha"] == 0.0) & (df["seed"] == 3), "deploy_success"] = 0.5  # at the bar
     assert _learners(df) == ("Seeds that learn (deployment success ≥ 50%): "
                              "dio dynamic_obstacles β=0.015625: 4 of 4; none: 1 of 4.")
+
+
+def _potential(seeds: int, success: dict[str, list[float]]) -> pd.DataFrame:
+    """`potential` rows with the given deployment success per pack and seed."""
+    return pd.DataFrame([{"method": "potential", "rules": pack, "seed": seed,
+                          "deploy_success": s}
+                         for pack, values in success.items() for seed, s in enumerate(values)])
+
+
+def test_the_progress_test_pairs_the_two_packs_under_potential():
+    progress, crash = "dynamic_obstacles_progress.pl", "dynamic_obstacles.pl"
+    up = _potential(8, {progress: [0.8 + k / 100 for k in range(8)], crash: [0.1] * 8})
+    said = _progress_used(up)
+    assert "+0.735" in said and "p = 0.00781" in said
+    assert said.endswith("the progress label raises potential's deployment success.")
+    # the same effect on 5 seeds cannot be decided, and the sentence says why
+    said = _progress_used(up[up["seed"] < 5])
+    assert ("raises potential's deployment success — not decided at p < 0.05 (with 5 paired "
+            "seeds no signed-rank p falls below 0.0625)") in said
+    assert _progress_used(up[up["rules"] == progress]).startswith("Progress test: needs")
 
 
 def test_report_without_trials_says_so():

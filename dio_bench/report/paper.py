@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Callable
 
 import numpy as np
 import pandas as pd
@@ -69,7 +70,8 @@ def paper_plan(budget: str = "full", seeds: int | None = None) -> list[TrialSpec
     # is not potential-based can be farmed (stepping back and forth re-earns `progress`)
     study = dict(budget=budget, seeds=seeds or STUDY_SEEDS.get(budget))
     for grid in LARGE_GRIDS:
-        specs += plan(grid, betas=[0.0, 1.0], methods=["dio"], **study)
+        # potential with the crash pack alone: does the progress label add anything to Phi?
+        specs += plan(grid, betas=[0.0, 1.0], methods=["dio", "potential"], **study)
         specs += plan(grid, betas=[1.0], methods=["dio", "potential"], rules=_progress_pack(),
                       **study)
     unique = {s.trial_id: s for s in specs}
@@ -302,7 +304,10 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
               f"`{PROGRESS_PACK}` (crash, and +1 for a move towards the goal), β = 1. DIO's "
               "term is not potential-based, so a policy can earn `progress` again and again by "
               "stepping back and forth; `potential` (F = γΦ(s′) − Φ(s)) cannot be farmed that "
-              "way. Deployment timeouts are where farming shows.", ""]
+              "way. Deployment timeouts are where farming shows. Φ(s) is the value of the "
+              "best action, so wherever some action moves towards the goal Φ is at its "
+              "maximum, however far the goal is: `potential` with the crash pack alone is the "
+              "control that says whether the progress label adds anything to it.", ""]
     for grid in LARGE_GRIDS:
         g = df[df["name"] == grid]
         size = get(grid).params["size"]
@@ -312,7 +317,7 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
             continue
         cells, comps = section(g)
         parts += [cells_markdown(cells, METRICS), "", comparisons_markdown(comps), "",
-                  _learners(g), "", _farming(g), ""]
+                  _learners(g), "", _farming(g), "", _progress_used(g), ""]
     if figures_dir is not None:
         parts += ["## Figures (the paper's Figs. 8–13, over seeds)", ""]
         for density, word in DENSITIES.items():
@@ -338,24 +343,43 @@ def _learners(g: pd.DataFrame) -> str:
     return (f"Seeds that learn (deployment success ≥ {LEARNS:.0%}): " + "; ".join(counts) + ".")
 
 
+def _paired_test(name: str, what: str, a: pd.DataFrame, b: pd.DataFrame, metric: str,
+                 needs: str, lean: Callable[[float], str]) -> str:
+    """One paired test of the study as a sentence: a − b over seeds, its Wilcoxon p, the way
+    it leans (``lean(difference)``), and, unless p < ALPHA, that it is not decided and why."""
+    if a.empty or b.empty:
+        return f"{name}: needs {needs}."
+    diff, p = _test(a, b, metric)
+    if not diff.n:
+        return f"{name}: no paired seeds yet."
+    why = stats.undecidable(diff.n)
+    undecided = "" if p < ALPHA else " — not decided at p < 0.05" + (f" ({why})" if why else "")
+    return (f"{name} ({what}): {diff.cell(difference_fmt(metric))}, Wilcoxon p = {p:.3g}: "
+            f"{lean(diff.point)}{undecided}.")
+
+
 def _farming(g: pd.DataFrame) -> str:
     """Does potential-based shaping remove the progress pack's farming? Deployment timeouts of
     dio against potential with the progress pack, paired over seeds."""
     prog = g[g["rules"] == PROGRESS_PACK]
-    dio, pot = prog[prog["method"] == "dio"], prog[prog["method"] == "potential"]
-    if dio.empty or pot.empty:
-        return "Farming test: needs both `dio` and `potential` with the progress pack."
-    diff, p = _test(dio, pot, "deploy_timeout")
-    if not diff.n:
-        return "Farming test: no paired seeds yet."
-    decided = p < ALPHA
-    lean = "more" if diff.point > 0 else "fewer"
-    why = stats.undecidable(diff.n)
-    why = f" ({why})" if why else ""
-    return (f"Farming test (dio − potential, progress pack, deployment timeouts): "
-            f"{diff.cell(difference_fmt('deploy_timeout'))}, Wilcoxon p = {p:.3g}: "
-            f"dio times out {lean} than potential"
-            + ("" if decided else f" — not decided at p < 0.05{why}") + ".")
+    return _paired_test(
+        "Farming test", "dio − potential, progress pack, deployment timeouts",
+        prog[prog["method"] == "dio"], prog[prog["method"] == "potential"], "deploy_timeout",
+        "both `dio` and `potential` with the progress pack",
+        lambda d: f"dio times out {'more' if d > 0 else 'fewer'} than potential")
+
+
+def _progress_used(g: pd.DataFrame) -> str:
+    """Does the progress label change what `potential` learns? Deployment success of
+    `potential` with the progress pack against `potential` with the crash pack alone."""
+    pot = g[g["method"] == "potential"]
+    return _paired_test(
+        "Progress test", "potential with the progress pack − potential with the crash pack, "
+        "deployment success", pot[pot["rules"] == PROGRESS_PACK],
+        pot[pot["rules"] != PROGRESS_PACK], "deploy_success",
+        "`potential` with both the progress pack and the crash pack",
+        lambda d: f"the progress label {'raises' if d > 0 else 'lowers'} potential's "
+                  "deployment success")
 
 
 def figures(df: pd.DataFrame, budget: str, out: Path) -> list[Path]:
