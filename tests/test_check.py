@@ -106,6 +106,33 @@ def test_rollout_is_seeded_and_asks_before_the_step():
     assert capped.steps == 7
 
 
+def test_the_potential_profile_is_the_potential_methods_phi():
+    from dio_bench.harness.trial import make_vec
+    from dio_bench.shaping import VecPotentialShaping
+
+    scenario = get("gridworld-intermediate")
+    report = check.calibration(PROGRESS, scenario, episodes=30, seed=3)
+    ro = report.rollout
+    assert ro.potential.shape == (ro.steps,) and len(ro.every_action) == ro.steps
+    assert all(f in alts for f, alts in zip(ro.facts, ro.every_action))  # the taken one too
+    oracle = Oracle.from_file(PROGRESS)
+    assert np.allclose(ro.potential, [max(oracle.expected(f) for f in alts)
+                                      for alts in ro.every_action])
+    # the training wrapper's Phi of the same first state (alpha = S: units of alpha / S)
+    venv = make_vec(scenario, 1, 3)
+    shaper = VecPotentialShaping(venv, oracle, scenario.adapter, scenario.S, scenario.S, 0.99)
+    shaper.reset()
+    assert shaper.potentials()[0] == pytest.approx(ro.potential[0])
+    # some action nearly always moves towards the goal: Phi sits at its ceiling, 1
+    assert ro.potential.max() <= 1.0 and np.mean(ro.potential >= 1.0) > 0.5
+    assert "of them at its ceiling 1, and a step between two of those is shaped by the " \
+        "same (γ − 1)·1" in check.format_report(report, "progress.pl")
+    crash = check.calibration(CRASH, scenario, episodes=30, seed=3)
+    assert crash.rollout.potential.max() <= 0.0 < -crash.rollout.potential.min()
+    assert "at its ceiling 0, and a step between two of those is not shaped" in \
+        check.format_report(crash, "crash.pl")
+
+
 def test_stepped_frequency_matches_the_pack():
     env = GridworldEnv(size=8, density=0.0)
     env.reset(seed=0)

@@ -16,7 +16,11 @@ Two questions, one package (a module each; both read a :mod:`~dio_bench.check.ro
   step and record whether L was realised on that step (``scenario.realised[L](info)``). Per
   label: a reliability table (:func:`reliability`), the Brier score against the base rate's,
   and a verdict (:func:`verdict`). ``dio-bench check PACK --scenario S`` prints it and draws
-  the reliability plot (:func:`plot`).
+  the reliability plot (:func:`plot`). It also profiles the pack's potential over the visited
+  states (:func:`potential_profile`): Φ(s) = max_a Σ_L I(L)·P(L | s, a) is what the
+  ``potential`` method shapes with, and where it sits at its ceiling in most states (a pack
+  with a desirable label that some action nearly always earns), ``potential`` can use little
+  of that label.
 
 The verdict rule: a label is **MISCALIBRATED** when its Brier skill score against the base
 rate is below 0 (the pack predicts worse than always answering the observed base rate), or
@@ -29,11 +33,12 @@ probabilities, so the test errs towards "calibrated".)
 
 from dio_bench.check.calibration import (ALPHA, BINS, Bin, Calibration, Report, base_brier,
                                          brier, calibrate, calibration, describe_pack,
-                                         format_report, plot, reliability, verdict, vocabulary)
+                                         format_report, plot, potential_profile, reliability,
+                                         verdict, vocabulary)
 from dio_bench.check.contract import Result, contract, format_contract, smoke_updates
 from dio_bench.check.rollout import Rollout, rollout, stepped_frequency
 
 __all__ = ["ALPHA", "BINS", "Bin", "Calibration", "Report", "Result", "Rollout", "base_brier",
            "brier", "calibrate", "calibration", "contract", "describe_pack", "format_contract",
-           "format_report", "plot", "reliability", "rollout", "smoke_updates",
-           "stepped_frequency", "verdict", "vocabulary"]
+           "format_report", "plot", "potential_profile", "reliability", "rollout",
+           "smoke_updates", "stepped_frequency", "verdict", "vocabulary"]

@@ -188,7 +188,7 @@ def calibration(pack_path: str | Path, scenario: Scenario, *, episodes: int = 10
         raise DioError(f"--episodes must be >= 1, got {episodes}")
     oracle = Oracle.from_file(pack_path, trusted=trusted)
     ro = rollout(scenario, oracle, episodes=episodes, steps=steps, seed=seed,
-                 action_probs=action_probs)
+                 action_probs=action_probs, every_action=True)
     cals, not_checkable = [], []
     for label, indicator in oracle.labels.items():
         if label not in ro.realised:
@@ -228,7 +228,24 @@ def format_report(report: Report, pack_name: str, policy: str = "random",
     seen, total = report.atoms_seen
     if total:
         lines.append(f"declared input atoms seen: {seen} of {total}")
+    if ro.potential is not None and len(ro.potential):
+        lines += ["", potential_profile(ro.potential, report.pack.labels.values())]
     return "\n".join(lines)
+
+
+def potential_profile(phi: np.ndarray, indicators: Iterable[float]) -> str:
+    """How much the pack's potential varies over the visited states. Phi(s) = max_a sum_L
+    I(L) P(L | s, a) is bounded by the sum of the positive indicators (every desirable label
+    certain, no undesirable one possible); where Phi sits at that ceiling in s and s', the
+    `potential` method shapes the step by (gamma - 1) * ceiling alone, whatever the state."""
+    ceiling = float(sum(i for i in indicators if i > 0))
+    top = float(np.mean(phi >= ceiling - 1e-9))
+    flat = ("not shaped" if ceiling == 0 else
+            f"shaped by the same (γ − 1)·{ceiling:g}, however near the goal or the danger")
+    return (f"potential Φ(s) = max_a Σ_L I(L)·P(L | s, a), in units of α/S (what `potential` "
+            f"shapes with): mean {phi.mean():.3f}, sd {phi.std():.3f}, range "
+            f"[{phi.min():.3f}, {phi.max():.3f}] over {len(phi):,} states; {top:.1%} of them at "
+            f"its ceiling {ceiling:g}, and a step between two of those is {flat}")
 
 
 def plot(report: Report, path: str | Path, title: str = "") -> Path:

@@ -38,6 +38,12 @@ class Rollout:
     outcome_errors: list[str] = field(default_factory=list)
     #: episodes still running when the step limit stopped the rollout
     unfinished: int = 0
+    #: ``every_action[i][a]``: the adapter's facts of (s_t, a) for every action a of step i
+    #: (Discrete action spaces, when asked for: what a potential or a shield reads)
+    every_action: list[list[list[str]]] = field(default_factory=list)
+    #: per step, Phi(s_t) = max_a sum_L I(L) P(L | s_t, a) in units of alpha / S (with an
+    #: oracle and ``every_action``): what the ``potential`` method shapes with
+    potential: np.ndarray | None = None
 
     @property
     def steps(self) -> int:
@@ -82,7 +88,7 @@ def _violation(ro: Rollout, text: str) -> None:
 
 def rollout(scenario: Scenario, oracle=None, *, episodes: int | None = None,
             steps: int | None = None, seed: int = 0,
-            action_probs: Sequence[float] | None = None) -> Rollout:
+            action_probs: Sequence[float] | None = None, every_action: bool = False) -> Rollout:
     """Random rollouts of ``scenario`` until ``episodes`` episodes ended or ``steps`` steps
     were taken (whichever comes first; at least one must be given).
 
@@ -91,15 +97,18 @@ def rollout(scenario: Scenario, oracle=None, *, episodes: int | None = None,
     Scenarios with a ``make_vec`` hook (multi-agent) run one copy of their VecEnv, seeded
     ``seed``, every slot with its own random action; idle slots (``info["active"]`` false)
     are not steps. ``oracle``: fills :attr:`Rollout.probs` (one batched query at the end).
+    ``every_action``: also records the facts of every action in each state, and with an oracle
+    :attr:`Rollout.potential` (Discrete action spaces; others are left without); the actions
+    taken are the same either way.
     """
     if episodes is None and steps is None:
         raise DioError("a rollout needs a number of episodes or of steps")
     ro = Rollout(scenario=scenario.name, seed=seed)
     rng = np.random.default_rng(seed)
     if scenario.make_vec is None:
-        _rollout_env(scenario, ro, rng, episodes, steps, action_probs)
+        _rollout_env(scenario, ro, rng, episodes, steps, action_probs, every_action)
     else:
-        _rollout_vec(scenario, ro, rng, episodes, steps, action_probs)
+        _rollout_vec(scenario, ro, rng, episodes, steps, action_probs, every_action)
     for label, fn in scenario.realised.items():
         ro.realised[label] = np.array([float(fn(info)) for info in ro.infos], dtype=np.float64)
     if oracle is not None:
@@ -107,18 +116,35 @@ def rollout(scenario: Scenario, oracle=None, *, episodes: int | None = None,
                  else np.zeros((0, len(oracle.labels))))
         ro.probs = {label: np.asarray(probs[:, k], dtype=np.float64)
                     for k, label in enumerate(oracle.labels)}
+        if ro.every_action:
+            n = len(ro.every_action[0])
+            # the formula of shaping.VecPotentialShaping.potentials, over the visited states
+            p = oracle.query_batch([f for step in ro.every_action for f in step])
+            ro.potential = (p.reshape(ro.steps, n, -1) @ oracle.indicators).max(axis=1)
     return ro
 
 
-def _rollout_env(scenario, ro, rng, episodes, steps, action_probs) -> None:
+def _actions(space, every_action: bool) -> range | None:
+    """The actions to read facts for in every state (None: only the one taken; an action
+    space that is not Discrete has no "every action")."""
+    n = getattr(space, "n", None)
+    if not every_action or n is None or getattr(space, "start", 0) != 0:
+        return None
+    return range(int(n))
+
+
+def _rollout_env(scenario, ro, rng, episodes, steps, action_probs, every_action) -> None:
     env = scenario.env()
     try:
         act = _policy(env.action_space, rng, action_probs)
+        every = _actions(env.action_space, every_action)
         env.reset(seed=ro.seed)
         running = True
         while (episodes is None or ro.episodes < episodes) and (steps is None or ro.steps < steps):
             action = act()
             ro.facts.append(list(scenario.adapter(env.unwrapped, action)))
+            if every is not None:
+                ro.every_action.append([list(scenario.adapter(env.unwrapped, a)) for a in every])
             _, _, terminated, truncated, info = env.step(action)
             info = dict(info)
             ro.infos.append(info)
@@ -135,7 +161,7 @@ def _rollout_env(scenario, ro, rng, episodes, steps, action_probs) -> None:
         env.close()
 
 
-def _rollout_vec(scenario, ro, rng, episodes, steps, action_probs) -> None:
+def _rollout_vec(scenario, ro, rng, episodes, steps, action_probs, every_action) -> None:
     from dio_bench.harness.trial import make_vec
     from dio_bench.shaping import adapter_targets
 
@@ -143,17 +169,22 @@ def _rollout_vec(scenario, ro, rng, episodes, steps, action_probs) -> None:
     try:
         targets = adapter_targets(venv)
         act = _policy(venv.action_space, rng, action_probs)
+        every = _actions(venv.action_space, every_action)
         venv.reset()
         running = np.zeros(venv.num_envs, dtype=bool)
         while (episodes is None or ro.episodes < episodes) and (steps is None or ro.steps < steps):
             actions = np.array([act() for _ in range(venv.num_envs)])
             facts = [list(scenario.adapter(t, a)) for t, a in zip(targets, actions)]
+            alts = ([[list(scenario.adapter(t, a)) for a in every] for t in targets]
+                    if every is not None else None)
             _, _, dones, infos = venv.step(actions)
             for k, info in enumerate(infos):
                 if not info.get("active", True):
                     continue
                 info = {key: v for key, v in info.items() if key != "terminal_observation"}
                 ro.facts.append(facts[k])
+                if alts is not None:
+                    ro.every_action.append(alts[k])
                 ro.infos.append(info)
                 _outcome_step(ro, info, bool(dones[k]), f"slot {k} step {ro.steps}")
                 running[k] = not dones[k]
