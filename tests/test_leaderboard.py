@@ -48,6 +48,6 @@ def test_a_section_too_small_to_decide_says_so():
     _, comps = section(df[df["seed"] < 5])
     said = findings(comps)
     # 5 pairs give p >= 0.0625 even before Holm: the clear effect at beta 10 cannot be decided
-    assert said[0] == ("Nothing in this section can be decided yet: with 5 paired seeds and "
+    assert said[0] == ("Nothing in this section can be decided: with 5 paired seeds and "
                        "4 tests no Holm-corrected signed-rank p falls below 0.25.")
     assert not any("fewer than `none`" in s for s in said)

@@ -210,7 +210,7 @@ def findings(comps: pd.DataFrame) -> list[str]:
     if not tested.empty:
         why = stats.undecidable(max(d.n for d in tested["diff"]), tests=len(tested))
         if why:
-            out.append(f"Nothing in this section can be decided yet: {why}.")
+            out.append(f"Nothing in this section can be decided: {why}.")
     comps = comps.assign(arm=[_arm(c) for _, c in comps.iterrows()])
     for (method, rules), g in comps[comps["baseline"] == "none"].groupby(["arm", "rules"]):
         for metric, better_word, worse_word in (("train_failure", "fewer", "more"),
