@@ -10,8 +10,8 @@ import pytest
 
 from dio_bench.cli import main
 from dio_bench.harness.plan import PAPER_ALPHAS
-from dio_bench.report.paper import (CLAIMS, _learners, _progress_used, paper_format, paper_plan,
-                                    report, verdicts)
+from dio_bench.report.paper import (CLAIMS, LARGE_GRIDS, _learners, paper_format, paper_plan,
+                                    report, study_tests, verdicts)
 
 
 def rows(seeds: int, failures: dict[float, float], density: float = 0.1, noise: float = 0.0,
@@ -105,24 +105,47 @@ def test_seeds_that_learn_are_counted_per_arm():
                              "dio dynamic_obstacles β=0.015625: 4 of 4; none: 1 of 4.")
 
 
-def _potential(seeds: int, success: dict[str, list[float]]) -> pd.DataFrame:
-    """`potential` rows with the given deployment success per pack and seed."""
-    return pd.DataFrame([{"method": "potential", "rules": pack, "seed": seed,
+def _potential(success: dict[str, list[float]], grid: str = "gridworld-large") -> pd.DataFrame:
+    """`potential` rows of one room with the given deployment success per pack and seed."""
+    return pd.DataFrame([{"name": grid, "method": "potential", "rules": pack, "seed": seed,
                           "deploy_success": s}
                          for pack, values in success.items() for seed, s in enumerate(values)])
 
 
+def _said(df: pd.DataFrame, grid: str, test: str) -> str:
+    return next(r["text"] for r in study_tests(df) if r["grid"] == grid
+                and r["test"].name == test)
+
+
 def test_the_progress_test_pairs_the_two_packs_under_potential():
     progress, crash = "dynamic_obstacles_progress.pl", "dynamic_obstacles.pl"
-    up = _potential(8, {progress: [0.8 + k / 100 for k in range(8)], crash: [0.1] * 8})
-    said = _progress_used(up)
-    assert "+0.735" in said and "p = 0.00781" in said
+    up = _potential({progress: [0.8 + k / 100 for k in range(8)], crash: [0.1] * 8})
+    said = _said(up, "gridworld-large", "Progress test")
+    assert "+0.735" in said
+    assert "Wilcoxon p = 0.00781, Holm p = 0.00781 over the study's 1 tests" in said
     assert said.endswith("the progress label raises potential's deployment success.")
+    assert _said(up, "gridworld-large", "Farming test").startswith("Farming test: needs both")
+    assert _said(up, "gridworld-xl", "Progress test").startswith("Progress test: needs")
     # the same effect on 5 seeds cannot be decided, and the sentence says why
-    said = _progress_used(up[up["seed"] < 5])
+    said = _said(up[up["seed"] < 5], "gridworld-large", "Progress test")
     assert ("raises potential's deployment success — not decided at p < 0.05 (with 5 paired "
             "seeds no signed-rank p falls below 0.0625)") in said
-    assert _progress_used(up[up["rules"] == progress]).startswith("Progress test: needs")
+    assert _said(up[up["seed"] < 1], "gridworld-large", "Progress test").endswith(
+        "fewer than 2 paired seeds yet.")
+
+
+def test_the_study_tests_are_holm_corrected_across_both_rooms():
+    progress, crash = "dynamic_obstacles_progress.pl", "dynamic_obstacles.pl"
+    both = pd.concat([_potential({progress: [0.8 + k / 100 for k in range(8)],
+                                  crash: [0.1] * 8}, grid) for grid in LARGE_GRIDS])
+    rows = [r for r in study_tests(both) if r["test"].name == "Progress test"]
+    assert [r["p_holm"] for r in rows] == pytest.approx([2 * rows[0]["p"]] * 2)
+    assert "Holm p = 0.0156 over the study's 2 tests" in rows[0]["text"]
+    # 6 pairs alone could reach 0.031, but not after Holm over two tests: the line says so
+    six = both[both["seed"] < 6]
+    text = next(r["text"] for r in study_tests(six) if r["test"].name == "Progress test")
+    assert text.endswith("not decided at p < 0.05 (with 6 paired seeds and 2 tests no "
+                         "Holm-corrected signed-rank p falls below 0.0625).")
 
 
 def test_report_without_trials_says_so():

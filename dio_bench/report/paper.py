@@ -307,7 +307,9 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
               "way. Deployment timeouts are where farming shows. Φ(s) is the value of the "
               "best action, so wherever some action moves towards the goal Φ is at its "
               "maximum, however far the goal is: `potential` with the crash pack alone is the "
-              "control that says whether the progress label adds anything to it.", ""]
+              "control that says whether the progress label adds anything to it. The farming "
+              "and progress tests are Holm-corrected across both rooms.", ""]
+    tests = study_tests(df)
     for grid in LARGE_GRIDS:
         g = df[df["name"] == grid]
         size = get(grid).params["size"]
@@ -317,7 +319,8 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
             continue
         cells, comps = section(g)
         parts += [cells_markdown(cells, METRICS), "", comparisons_markdown(comps), "",
-                  _learners(g), "", _farming(g), "", _progress_used(g), ""]
+                  _learners(g), ""]
+        parts += [line for t in tests if t["grid"] == grid for line in (t["text"], "")]
     if figures_dir is not None:
         parts += ["## Figures (the paper's Figs. 8–13, over seeds)", ""]
         for density, word in DENSITIES.items():
@@ -343,43 +346,77 @@ def _learners(g: pd.DataFrame) -> str:
     return (f"Seeds that learn (deployment success ≥ {LEARNS:.0%}): " + "; ".join(counts) + ".")
 
 
-def _paired_test(name: str, what: str, a: pd.DataFrame, b: pd.DataFrame, metric: str,
-                 needs: str, lean: Callable[[float], str]) -> str:
-    """One paired test of the study as a sentence: a − b over seeds, its Wilcoxon p, the way
-    it leans (``lean(difference)``), and, unless p < ALPHA, that it is not decided and why."""
-    if a.empty or b.empty:
-        return f"{name}: needs {needs}."
-    diff, p = _test(a, b, metric)
-    if not diff.n:
-        return f"{name}: no paired seeds yet."
-    why = stats.undecidable(diff.n)
-    undecided = "" if p < ALPHA else " — not decided at p < 0.05" + (f" ({why})" if why else "")
-    return (f"{name} ({what}): {diff.cell(difference_fmt(metric))}, Wilcoxon p = {p:.3g}: "
-            f"{lean(diff.point)}{undecided}.")
+@dataclass(frozen=True)
+class StudyTest:
+    """A paired test of the large-grid study: ``arms(room)`` gives (a, b), compared as
+    a − b on ``metric`` over seeds; ``lean(difference)`` says which way the data lean."""
+
+    name: str
+    what: str
+    metric: str
+    needs: str
+    arms: Callable[[pd.DataFrame], tuple[pd.DataFrame, pd.DataFrame]]
+    lean: Callable[[float], str]
 
 
-def _farming(g: pd.DataFrame) -> str:
-    """Does potential-based shaping remove the progress pack's farming? Deployment timeouts of
-    dio against potential with the progress pack, paired over seeds."""
+def _farming_arms(g: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     prog = g[g["rules"] == PROGRESS_PACK]
-    return _paired_test(
-        "Farming test", "dio − potential, progress pack, deployment timeouts",
-        prog[prog["method"] == "dio"], prog[prog["method"] == "potential"], "deploy_timeout",
-        "both `dio` and `potential` with the progress pack",
-        lambda d: f"dio times out {'more' if d > 0 else 'fewer'} than potential")
+    return prog[prog["method"] == "dio"], prog[prog["method"] == "potential"]
 
 
-def _progress_used(g: pd.DataFrame) -> str:
-    """Does the progress label change what `potential` learns? Deployment success of
-    `potential` with the progress pack against `potential` with the crash pack alone."""
+def _progress_arms(g: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     pot = g[g["method"] == "potential"]
-    return _paired_test(
-        "Progress test", "potential with the progress pack − potential with the crash pack, "
-        "deployment success", pot[pot["rules"] == PROGRESS_PACK],
-        pot[pot["rules"] != PROGRESS_PACK], "deploy_success",
-        "`potential` with both the progress pack and the crash pack",
-        lambda d: f"the progress label {'raises' if d > 0 else 'lowers'} potential's "
-                  "deployment success")
+    return pot[pot["rules"] == PROGRESS_PACK], pot[pot["rules"] != PROGRESS_PACK]
+
+
+STUDY_TESTS = (
+    # does potential-based shaping remove the progress pack's farming?
+    StudyTest("Farming test", "dio − potential, progress pack, deployment timeouts",
+              "deploy_timeout", "both `dio` and `potential` with the progress pack",
+              _farming_arms,
+              lambda d: f"dio times out {'more' if d > 0 else 'fewer'} than potential"),
+    # does the progress label change what potential learns, beyond the crash pack alone?
+    StudyTest("Progress test", "potential with the progress pack − potential with the crash "
+              "pack, deployment success", "deploy_success",
+              "`potential` with both the progress pack and the crash pack", _progress_arms,
+              lambda d: f"the progress label {'raises' if d > 0 else 'lowers'} potential's "
+                        "deployment success"),
+)
+
+
+def study_tests(df: pd.DataFrame) -> list[dict]:
+    """Every :data:`STUDY_TESTS` test in every room of :data:`LARGE_GRIDS`, Holm-corrected
+    together: one row each (``grid``, ``name``, ``diff``, ``p``, ``p_holm``, ``text``)."""
+    rows = []
+    for grid in LARGE_GRIDS:
+        g = df[df["name"] == grid]
+        for t in STUDY_TESTS:
+            a, b = t.arms(g)
+            diff, p = _test(a, b, t.metric) if not (a.empty or b.empty) else (None, np.nan)
+            rows.append({"grid": grid, "test": t, "diff": diff, "p": p})
+    tested = [r for r in rows if not np.isnan(r["p"])]
+    # a test's Holm p is at least its own p and at least the family's smallest p times the
+    # number of tests: either bound can be what keeps it from deciding
+    family = stats.undecidable(max((r["diff"].n for r in tested), default=0), len(tested))
+    for r, ph in zip(rows, stats.holm([r["p"] for r in rows])):
+        r["p_holm"] = ph
+        r["text"] = _study_line(r, len(tested), family)
+    return rows
+
+
+def _study_line(r: dict, tests: int, family: str) -> str:
+    t: StudyTest = r["test"]
+    if r["diff"] is None:
+        return f"{t.name}: needs {t.needs}."
+    diff = r["diff"]
+    if np.isnan(r["p"]):
+        return f"{t.name}: fewer than 2 paired seeds yet."
+    why = stats.undecidable(diff.n) or family
+    undecided = ("" if r["p_holm"] < ALPHA else
+                 " — not decided at p < 0.05" + (f" ({why})" if why else ""))
+    return (f"{t.name} ({t.what}): {diff.cell(difference_fmt(t.metric))}, Wilcoxon "
+            f"p = {r['p']:.3g}, Holm p = {r['p_holm']:.3g} over the study's {tests} tests: "
+            f"{t.lean(diff.point)}{undecided}.")
 
 
 def figures(df: pd.DataFrame, budget: str, out: Path) -> list[Path]:
