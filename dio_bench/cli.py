@@ -145,6 +145,9 @@ def _parser() -> argparse.ArgumentParser:
                     "(default paper)")
     pa.add_argument("--report-only", action="store_true",
                     help="train nothing: regenerate the report from the export")
+    pa.add_argument("--only", nargs="+", default=None, metavar="SCENARIO",
+                    help="run (or --dry-run) only these scenarios' part of the plan; the report "
+                    "still covers the whole plan")
     pa.add_argument("--workers", type=int, default=None, help="parallel trials (default: cores)")
     pa.add_argument("--no-progress", action="store_true", help="no progress display")
     pa.add_argument("--dry-run", action="store_true",
@@ -325,11 +328,19 @@ def cmd_paper(args) -> int:
 
     _check_workers(args.workers)
     specs = paper_plan(args.budget, args.seeds)
+    todo = specs
+    if args.only:
+        names = sorted({s.scenario for s in specs})
+        unknown = [n for n in args.only if n not in names]
+        if unknown:
+            raise DioError(f"--only: {unknown[0]!r} is not in the paper's plan "
+                           f"(its scenarios: {', '.join(names)})")
+        todo = [s for s in specs if s.scenario in args.only]
     if args.dry_run:
-        return _dry_run(specs, args.results, args.export, args.workers)
+        return _dry_run(todo, args.results, args.export, args.workers)
     failed = []
     if not args.report_only:
-        failed = run_sweep(Store(args.results), specs, progress=not args.no_progress,
+        failed = run_sweep(Store(args.results), todo, progress=not args.no_progress,
                            export=args.export, workers=args.workers).failed
     df = _frame(None, args.export, {s.trial_id for s in specs})
     out = Path(args.out)

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 import pandas as pd
 import pytest
 
@@ -64,3 +67,20 @@ def test_dry_run_trains_nothing_and_creates_no_store(tmp_path, capsys):
                  "--dry-run"]) == 0
     assert "pending" in capsys.readouterr().out
     assert not results.exists() and not (tmp_path / "p").exists()
+
+
+def test_paper_only_runs_part_of_the_plan(tmp_path, capsys):
+    from dio_bench.report.paper import paper_plan
+
+    xl = sum(s.scenario == "gridworld-xl" for s in paper_plan("smoke"))
+    args = ["paper", "--budget", "smoke", "--results", str(tmp_path / "r.sqlite"),
+            "--export", str(tmp_path / "t.csv"), "--dry-run"]
+    assert main([*args, "--only", "gridworld-xl"]) == 0
+    out = capsys.readouterr().out
+    assert f"total: {xl} trials, 0 done, {xl} pending" in out and "gridworld-large" not in out
+    proc = subprocess.run([sys.executable, "-m", "dio_bench.cli", *args, "--only", "crossing"],
+                          capture_output=True, text=True, timeout=120)
+    err = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode == 2 and len(err) == 1, proc.stderr
+    assert "--only: 'crossing' is not in the paper's plan (its scenarios: gridworld-intermediate" \
+        in err[0]
