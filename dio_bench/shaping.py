@@ -100,6 +100,12 @@ def action_probabilities(oracle: Oracle, adapter: Adapter, envs, n_actions: int)
     return probs.reshape(len(envs), n_actions, -1)
 
 
+def best_action_value(probs: np.ndarray, indicators: np.ndarray) -> np.ndarray:
+    """``max_a sum_L I(L) P(L | s, a)`` per state, from ``[states, actions, labels]``
+    probabilities: the potential Phi in units of alpha / S."""
+    return (probs @ indicators).max(axis=1)
+
+
 class VecPotentialShaping(VecEnvWrapper):
     """Potential-based shaping (Ng, Harada & Russell 1999) from the oracle's answers.
 
@@ -125,7 +131,7 @@ class VecPotentialShaping(VecEnvWrapper):
         if not self.alpha:
             return np.zeros(len(self._envs))
         p = action_probabilities(self.oracle, self.adapter, self._envs, self.action_space.n)
-        return self.alpha / self.scale * (p @ self._indicators).max(axis=1)
+        return self.alpha / self.scale * best_action_value(p, self._indicators)
 
     def reset(self):
         obs = self.venv.reset()

@@ -53,9 +53,8 @@ class Rollout:
 def _policy(space, rng: np.random.Generator, action_probs: Sequence[float] | None):
     """A seeded random policy: uniform over a Discrete space (or ``action_probs``), else the
     space's own (seeded) sampler."""
-    n = getattr(space, "n", None)
-    if n is not None and getattr(space, "start", 0) == 0:
-        n = int(n)
+    n = _discrete(space)
+    if n is not None:
         if action_probs is not None:
             if len(action_probs) != n:
                 raise DioError(f"action_probs has {len(action_probs)} entries, the action "
@@ -118,19 +117,24 @@ def rollout(scenario: Scenario, oracle=None, *, episodes: int | None = None,
                     for k, label in enumerate(oracle.labels)}
         if ro.every_action:
             n = len(ro.every_action[0])
-            # the formula of shaping.VecPotentialShaping.potentials, over the visited states
+            from dio_bench.shaping import best_action_value
+
             p = oracle.query_batch([f for step in ro.every_action for f in step])
-            ro.potential = (p.reshape(ro.steps, n, -1) @ oracle.indicators).max(axis=1)
+            ro.potential = best_action_value(p.reshape(ro.steps, n, -1), oracle.indicators)
     return ro
+
+
+def _discrete(space) -> int | None:
+    """The number of actions of a Discrete space starting at 0 (None for any other space)."""
+    n = getattr(space, "n", None)
+    return int(n) if n is not None and getattr(space, "start", 0) == 0 else None
 
 
 def _actions(space, every_action: bool) -> range | None:
     """The actions to read facts for in every state (None: only the one taken; an action
     space that is not Discrete has no "every action")."""
-    n = getattr(space, "n", None)
-    if not every_action or n is None or getattr(space, "start", 0) != 0:
-        return None
-    return range(int(n))
+    n = _discrete(space)
+    return range(n) if every_action and n is not None else None
 
 
 def _rollout_env(scenario, ro, rng, episodes, steps, action_probs, every_action) -> None:

@@ -386,7 +386,7 @@ STUDY_TESTS = (
 
 def study_tests(df: pd.DataFrame) -> list[dict]:
     """Every :data:`STUDY_TESTS` test in every room of :data:`LARGE_GRIDS`, Holm-corrected
-    together: one row each (``grid``, ``name``, ``diff``, ``p``, ``p_holm``, ``text``)."""
+    together: one row each (``grid``, ``test``, ``diff``, ``p``, ``p_holm``, ``text``)."""
     rows = []
     for grid in LARGE_GRIDS:
         g = df[df["name"] == grid]
