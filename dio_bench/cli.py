@@ -346,8 +346,7 @@ def cmd_paper(args) -> int:
     out = Path(args.out)
     try:
         figs = figures(df, args.budget, out / "figures")
-        atomic_write(out / "REPORT.md", report(df, args.budget, out / "figures",
-                                               pending=len(specs) - len(df)) + "\n")
+        atomic_write(out / "REPORT.md", report(df, args.budget, out / "figures", specs) + "\n")
     except OSError as err:
         raise DioError(f"cannot write the report to {out}: {err.strerror}") from None
     print(f"{len(df)} of {len(specs)} trials of the plan done -> {out / 'REPORT.md'} "

@@ -30,3 +30,23 @@ def test_paper_report_regenerates_from_trials_csv(tmp_path, capsys):
     assert main(["paper", "--report-only", "--export", str(EXPORT), "--out", str(tmp_path)]) == 0
     capsys.readouterr()
     assert (tmp_path / "REPORT.md").read_bytes() == REPORT.read_bytes()
+
+
+CONSTRAINTS = ROOT / ".ci" / "constraints.txt"
+
+
+@pytest.mark.skipif(not EXPORT.exists(), reason="no committed export in this checkout")
+def test_ci_installs_the_library_versions_the_committed_trials_ran_with():
+    import json
+
+    from dio_bench import export
+
+    pinned = dict(line.split("==") for line in CONSTRAINTS.read_text().splitlines()
+                  if line and not line.startswith("#"))
+    used: dict[str, set[str]] = {}
+    for text in export.read(EXPORT)["versions"]:
+        for lib, version in json.loads(text).items():
+            used.setdefault(lib, set()).add(version.split("+")[0])
+    assert used.pop("torch") == {"2.13.0"}  # installed before the project, not by constraint
+    assert {lib: sorted(v) for lib, v in used.items()} == {
+        lib: [version] for lib, version in pinned.items()}

@@ -84,3 +84,19 @@ def test_paper_only_runs_part_of_the_plan(tmp_path, capsys):
     assert proc.returncode == 2 and len(err) == 1, proc.stderr
     assert "--only: 'crossing' is not in the paper's plan (its scenarios: gridworld-intermediate" \
         in err[0]
+
+
+def test_the_leaderboard_index_says_what_each_full_leaderboard_still_needs():
+    from dio_bench.report.publish import LEADERBOARD_METHODS, coverage
+
+    specs = plan("gridworld-intermediate", budget="full", methods=LEADERBOARD_METHODS)
+    done = _finished(specs[:4], 100.0).assign(budget="full")
+    lines = coverage(done)
+    row = next(ln for ln in lines if ln.startswith("| gridworld-intermediate |"))
+    # 20 seeds × (none + 3 methods × 3 weights); the 196 pending at 100 s over 2 workers
+    assert row == f"| gridworld-intermediate | 200 | 4 | 196 | ≈ {196 * 100 / 2 / 3600:.1f} h | arm+setting |"
+    # a setting never run is priced per frame from its family, and the line says so
+    assert next(ln for ln in lines if ln.startswith("| gridworld-large |")).endswith("| family |")
+    # every registered scenario has its line, whether or not any of its trials ran
+    assert sum(ln.startswith("| crossing-") for ln in lines) == 3
+

@@ -10,8 +10,8 @@ import pytest
 
 from dio_bench.cli import main
 from dio_bench.harness.plan import PAPER_ALPHAS
-from dio_bench.report.paper import (CLAIMS, LARGE_GRIDS, _learners, paper_format, paper_plan,
-                                    report, study_tests, verdicts)
+from dio_bench.report.paper import (CLAIMS, LARGE_GRIDS, _learners_markdown, learning_tests,
+                                    paper_format, paper_plan, report, study_tests, verdicts)
 
 
 def rows(seeds: int, failures: dict[float, float], density: float = 0.1, noise: float = 0.0,
@@ -98,11 +98,47 @@ def test_the_plan_is_the_papers_grid_under_the_protocol():
     assert len({s.trial_id for s in specs}) == len(specs)
 
 
-def test_seeds_that_learn_are_counted_per_arm():
-    df = rows(4, {0.0: 5000, 1.0: 4000}, crash={0.0: 0.9, 1.0: 0.2})
-    df.loc[(df["alpha"] == 0.0) & (df["seed"] == 3), "deploy_success"] = 0.5  # at the bar
-    assert _learners(df) == ("Seeds that learn (deployment success ≥ 50%): "
-                             "dio dynamic_obstacles β=0.015625: 4 of 4; none: 1 of 4.")
+def _room(success: dict[str, list[float]], grid: str = "gridworld-large") -> pd.DataFrame:
+    """Rows of one room: deployment success per arm ("none" or "METHOD PACK") and seed."""
+    out = []
+    for arm, values in success.items():
+        method, _, pack = arm.partition(" ")
+        for seed, s in enumerate(values):
+            out.append({"name": grid, "method": method, "rules": pack or np.nan,
+                        "alpha": 0.0 if method == "none" else 256.0, "tau": np.nan,
+                        "beta": 0.0 if method == "none" else 1.0, "seed": seed,
+                        "deploy_success": s})
+    return pd.DataFrame(out)
+
+
+def test_seeds_that_learn_are_tested_against_none_at_the_same_seeds():
+    # none learns on seed 0 only (0.5 is at the bar); dio learns on all 8
+    df = _room({"none": [0.5] + [0.0] * 7, "dio dynamic_obstacles.pl": [0.8] * 8})
+    rows = learning_tests(df)
+    dio = next(r for r in rows if r["arm"] == "dio dynamic_obstacles β=1")
+    assert (dio["learns"], dio["n"], dio["only_arm"], dio["only_none"]) == (8, 8, 7, 0)
+    assert dio["p"] == pytest.approx(2 / 2**7) and dio["p_holm"] == dio["p"]
+    text = _learners_markdown(rows, "gridworld-large")
+    assert "| none | 1 of 8 | – | – | – |" in text.splitlines()[4]
+    assert "| dio dynamic_obstacles β=1 | 8 of 8 | 7 / 0 | 0.0156 | **0.0156** |" in text
+    assert text.endswith("Decided at Holm p < 0.05: dio dynamic_obstacles β=1 learns on more "
+                         "seeds than `none`.")
+    # four discordant seeds cannot decide it, and the report says what bounds it
+    few = learning_tests(df[df["seed"] < 5])
+    assert _learners_markdown(few, "gridworld-large").endswith(
+        "in the study at most 4 seeds of an arm differ from `none`, so no Holm-corrected "
+        "exact p falls below 0.125.")
+
+
+def test_the_learning_tests_are_holm_corrected_across_rooms_and_arms():
+    both = pd.concat([_room({"none": [0.0] * 8, "dio dynamic_obstacles.pl": [0.9] * 8,
+                             "potential dynamic_obstacles.pl": [0.0] * 8}, grid)
+                      for grid in LARGE_GRIDS])
+    rows = [r for r in learning_tests(both) if r["arm"] != "none"]
+    assert len(rows) == 4
+    # the two dio tests (p = 2/2^8, times the 4 tests) and the two potential ones (no
+    # discordant pair, p = 1)
+    assert sorted(r["p_holm"] for r in rows) == pytest.approx([4 * 2 / 2**8] * 2 + [1, 1])
 
 
 def _potential(success: dict[str, list[float]], grid: str = "gridworld-large") -> pd.DataFrame:

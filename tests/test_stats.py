@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dio_bench.report.stats import (holm, iqm, paired_difference, pairs,
+from dio_bench.report.stats import (exact_mcnemar, holm, iqm, paired_difference, pairs,
                                     probability_of_improvement, signed_rank_p)
 
 
@@ -95,3 +95,14 @@ def test_undecidable_names_the_floor_only_when_it_blocks_alpha():
                                        "signed-rank p falls below 0.0625")
     assert undecidable(10, tests=36).endswith("falls below 0.0703")
     assert undecidable(20, tests=36) == ""
+
+
+def test_exact_mcnemar_counts_the_discordant_pairs_only():
+    learns = np.array([1, 1, 1, 0, 1, 0], dtype=bool)
+    base = np.array([1, 0, 0, 0, 0, 1], dtype=bool)
+    # 3 pairs where only the arm learns, 1 where only the base does; the agreeing pairs
+    # (seeds 0 and 3) do not count: P(X <= 1 or X >= 3 | Bin(4, 1/2)) = 10/16
+    assert exact_mcnemar(learns, base) == (3, 1, pytest.approx(10 / 16))
+    assert exact_mcnemar(learns, learns) == (0, 0, 1.0)
+    # d discordant pairs of one side give the smallest p there is, 2 / 2^d
+    assert exact_mcnemar(np.ones(5, bool), np.zeros(5, bool))[2] == pytest.approx(2 / 2**5)

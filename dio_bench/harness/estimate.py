@@ -50,6 +50,15 @@ class Line:
     def pending(self) -> int:
         return self.planned - self.done
 
+    def time_left(self, workers: int) -> str:
+        """The pending trials' estimated time shared by ``workers``: "–" when none is pending."""
+        if self.pending == 0:
+            return "–"
+        if self.seconds is None:
+            return "unknown"
+        return ("≈ " + hours(self.seconds / workers)
+                + (f" (+{self.unpriced} unpriced)" if self.unpriced else ""))
+
 
 def _medians(done: pd.DataFrame, keys: list[str], value: pd.Series) -> dict[tuple, float]:
     if done.empty:
@@ -95,7 +104,8 @@ def estimate(specs: Sequence[TrialSpec], finished: pd.DataFrame) -> list[Line]:
     return lines
 
 
-def _hours(seconds: float) -> str:
+def hours(seconds: float) -> str:
+    """A duration as minutes, or as hours from one hour on."""
     return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.0f} min"
 
 
@@ -105,10 +115,7 @@ def format_estimate(lines: Iterable[Line], workers: int) -> str:
     head = ("scenario", "algo", "frames", "planned", "done", "pending",
             f"time left @{workers} workers", "priced by")
     rows = [(ln.name, ln.algo, f"{ln.frames:,}", str(ln.planned), str(ln.done), str(ln.pending),
-             ("–" if ln.pending == 0 else "unknown" if ln.seconds is None
-              else "≈ " + _hours(ln.seconds / workers)
-              + (f" (+{ln.unpriced} unpriced)" if ln.unpriced else "")),
-             ln.basis) for ln in lines]
+             ln.time_left(workers), ln.basis) for ln in lines]
     width = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
     out = ["  ".join(c.ljust(w) for c, w in zip(r, width)).rstrip() for r in [head, *rows]]
     planned = sum(ln.planned for ln in lines)
@@ -116,7 +123,7 @@ def format_estimate(lines: Iterable[Line], workers: int) -> str:
     known = sum(ln.seconds or 0.0 for ln in lines)
     unpriced = sum(ln.unpriced for ln in lines)
     total = (f"total: {planned} trials, {done} done, {planned - done} pending; "
-             f"≈ {_hours(known / workers)} at {workers} workers")
+             f"≈ {hours(known / workers)} at {workers} workers")
     if unpriced:
         total += f", plus {unpriced} trial(s) with no finished trial to price them by"
     return "\n".join(out + [total])

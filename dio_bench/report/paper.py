@@ -257,9 +257,11 @@ COMPARABILITY = (
 
 
 def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
-           pending: int = 0) -> str:
-    """The Markdown of ``paper/REPORT.md`` from export rows of ``budget``."""
-    from dio_bench.report.publish import HEADER, LEGEND, provenance
+           specs: list[TrialSpec] | None = None) -> str:
+    """The Markdown of ``paper/REPORT.md`` from export rows of ``budget`` (``specs``: the
+    trials of the paper's plan, whose pending ones it counts and prices)."""
+    from dio_bench.harness.estimate import estimate, hours
+    from dio_bench.report.publish import HEADER, LEGEND, WORKERS, provenance
 
     df = df[df["budget"] == budget]
     parts = ["# The paper's experiment, answered under the protocol", "",
@@ -267,7 +269,11 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
     if df.empty:
         return "\n".join(parts + ["No trials of this budget yet: run `dio-bench paper`.", ""])
     parts += [f"- **{k}**: {v}" for k, v in provenance(df).items()]
-    parts += [f"- **trials of the plan not run yet**: {pending}", ""]
+    left = estimate(specs, df) if specs else []
+    pending, seconds = sum(ln.pending for ln in left), sum(ln.seconds or 0.0 for ln in left)
+    parts += [f"- **trials of the plan not run yet**: {pending}"
+              + (f" (≈ {hours(seconds / WORKERS)} at {WORKERS} workers, priced by the finished "
+                 "trials' wall times: `dio-bench paper --dry-run`)" if pending else ""), ""]
     parts += ["## Our numbers in the paper's format", "", COMPARABILITY, ""]
     for density, word in DENSITIES.items():
         parts += [f"### Table {1 if density == 0.05 else 2}: {word} ({density:.0%} obstacles), "
@@ -309,7 +315,7 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
               "maximum, however far the goal is: `potential` with the crash pack alone is the "
               "control that says whether the progress label adds anything to it. The farming "
               "and progress tests are Holm-corrected across both rooms.", ""]
-    tests = study_tests(df)
+    tests, learning = study_tests(df), learning_tests(df)
     for grid in LARGE_GRIDS:
         g = df[df["name"] == grid]
         size = get(grid).params["size"]
@@ -319,7 +325,7 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
             continue
         cells, comps = section(g)
         parts += [cells_markdown(cells, METRICS), "", comparisons_markdown(comps), "",
-                  _learners(g), ""]
+                  _learners_markdown(learning, grid), ""]
         parts += [line for t in tests if t["grid"] == grid for line in (t["text"], "")]
     if figures_dir is not None:
         parts += ["## Figures (the paper's Figs. 8–13, over seeds)", ""]
@@ -335,15 +341,60 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
     return "\n".join(parts)
 
 
-def _learners(g: pd.DataFrame) -> str:
-    """Per arm, how many seeds learn the task: the failing-to-learning question is about
-    seeds, which an IQM over a bimodal arm hides."""
-    counts = []
-    for (method, rules, _, _), arm in g.groupby(ARM, sort=True, dropna=False):
-        beta = float(arm["beta"].iloc[0])
-        name = "none" if method == "none" else f"{method} {rules.removesuffix('.pl')} β={beta:g}"
-        counts.append(f"{name}: {int((arm['deploy_success'] >= LEARNS).sum())} of {len(arm)}")
-    return (f"Seeds that learn (deployment success ≥ {LEARNS:.0%}): " + "; ".join(counts) + ".")
+def learning_tests(df: pd.DataFrame) -> list[dict]:
+    """Whether an arm turns seeds that fail into seeds that learn (or the reverse): per room
+    of :data:`LARGE_GRIDS` and arm, the seeds that learn, and the exact McNemar test of
+    "learns" against ``none`` at the same seeds, Holm-corrected across rooms and arms (its own
+    family: a question about seeds, which an IQM over a bimodal arm hides). One row each
+    (``grid``, ``arm``, ``learns``, ``n``, ``only_arm``, ``only_none``, ``p``, ``p_holm``)."""
+    rows = []
+    for grid in LARGE_GRIDS:
+        g = df[df["name"] == grid]
+        none = by_seed(g[g["method"] == "none"], "deploy_success")
+        for (method, rules, _, _), arm in g.groupby(ARM, sort=True, dropna=False):
+            beta = float(arm["beta"].iloc[0])
+            row = {"grid": grid, "learns": int((arm["deploy_success"] >= LEARNS).sum()),
+                   "arm": ("none" if method == "none"
+                           else f"{method} {rules.removesuffix('.pl')} β={beta:g}"),
+                   "n": len(arm), "only_arm": None, "only_none": None, "p": np.nan}
+            x, y = stats.pairs(by_seed(arm, "deploy_success"), none)
+            if method != "none" and x.size:
+                row["only_arm"], row["only_none"], row["p"] = stats.exact_mcnemar(
+                    x >= LEARNS, y >= LEARNS)
+            rows.append(row)
+    for r, ph in zip(rows, stats.holm([r["p"] for r in rows])):
+        r["p_holm"] = ph
+    return rows
+
+
+def _learners_markdown(rows: list[dict], grid: str) -> str:
+    tested = [r for r in rows if not np.isnan(r["p"])]
+    out = [f"Seeds that learn (deployment success ≥ {LEARNS:.0%}), and the exact McNemar test "
+           "of \"learns\" against `none` at the same seeds (Holm-corrected over the study's "
+           f"{len(tested)} such tests):", "",
+           "| arm | seeds that learn | learns only with the arm / only with `none` | p | "
+           "p (Holm) |", "|---|---|---|---|---|"]
+    # none first: the row the others are tested against
+    for r in sorted((r for r in rows if r["grid"] == grid), key=lambda r: r["arm"] != "none"):
+        if np.isnan(r["p"]):
+            out.append(f"| {r['arm']} | {r['learns']} of {r['n']} | – | – | – |")
+        else:
+            bold = "**" if r["p_holm"] < ALPHA else ""
+            out.append(f"| {r['arm']} | {r['learns']} of {r['n']} | {r['only_arm']} / "
+                       f"{r['only_none']} | {r['p']:.3g} | {bold}{r['p_holm']:.3g}{bold} |")
+    decided = [r for r in rows if r["grid"] == grid and r["p_holm"] < ALPHA]
+    if decided:
+        said = "; ".join(f"{r['arm']} learns on {'more' if r['only_arm'] > r['only_none'] else 'fewer'} "
+                         f"seeds than `none`" for r in decided)
+        return "\n".join(out + ["", f"Decided at Holm p < 0.05: {said}."])
+    # the smallest exact p of d discordant pairs is 2/2^d, and Holm multiplies the family's
+    # smallest by the number of tests
+    most = max((r["only_arm"] + r["only_none"] for r in tested), default=0)
+    floor = min(1.0, len(tested) * stats.smallest_p(most))
+    bound = (f": in the study at most {most} seeds of an arm differ from `none`, so no "
+             f"Holm-corrected exact p falls below {floor:.3g}" if floor >= ALPHA else "")
+    return "\n".join(out + ["", "Not decided for any arm at p < 0.05 whether it changes which "
+                             f"seeds learn{bound}."])
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,8 @@ pandas 3, so the same estimators come from scipy:
   with its bootstrap CI over seed pairs;
 - the probability of improvement P(X > Y) + P(X = Y)/2 (Mann–Whitney), with a CI from
   resampling seed pairs;
-- p-values from the Wilcoxon signed-rank test on the pairs, Holm-corrected across a table.
+- p-values from the Wilcoxon signed-rank test on the pairs, Holm-corrected across a table;
+  for a yes/no outcome per seed (a seed learns the task or not), the exact McNemar test.
 
 Values are sorted (or pairs ordered by seed) before resampling and the random state is fixed,
 so the same trials give the same table in whatever order they finished.
@@ -143,6 +144,18 @@ def signed_rank_p(a: np.ndarray, b: np.ndarray) -> float:
     if np.all(d == 0):
         return 1.0
     return float(stats.wilcoxon(d, zero_method="zsplit", alternative="two-sided").pvalue)
+
+
+def exact_mcnemar(a: np.ndarray, b: np.ndarray) -> tuple[int, int, float]:
+    """A paired yes/no outcome (``a[i]``, ``b[i]`` at seed pair i): the pairs where only a
+    says yes, those where only b does, and the two-sided exact McNemar p (a binomial test of
+    the first count among the discordant pairs; 1 when there are none). Its smallest p with
+    d discordant pairs is :func:`smallest_p` (d)."""
+    a, b = np.asarray(a, dtype=bool), np.asarray(b, dtype=bool)
+    only_a, only_b = int((a & ~b).sum()), int((~a & b).sum())
+    if only_a + only_b == 0:
+        return only_a, only_b, 1.0
+    return only_a, only_b, float(stats.binomtest(only_a, only_a + only_b, 0.5).pvalue)
 
 
 def smallest_p(n: int) -> float:
