@@ -95,6 +95,10 @@ def test_the_plan_is_the_papers_grid_under_the_protocol():
                          ("dio", "dynamic_obstacles_progress.pl"),
                          ("potential", "dynamic_obstacles_progress.pl"),
                          ("potential", "dynamic_obstacles.pl")}
+        # the progress pack over the budget's weights, the crash pack at β = 1
+        assert {(s.method, s.beta) for s in specs if s.scenario == grid and s.rules
+                and Path(s.rules).name == "dynamic_obstacles_progress.pl"} == {
+            (m, b) for m in ("dio", "potential") for b in (0.1, 1.0, 10.0)}
     assert len({s.trial_id for s in specs}) == len(specs)
 
 
@@ -144,7 +148,7 @@ def test_the_learning_tests_are_holm_corrected_across_rooms_and_arms():
 def _potential(success: dict[str, list[float]], grid: str = "gridworld-large") -> pd.DataFrame:
     """`potential` rows of one room with the given deployment success per pack and seed."""
     return pd.DataFrame([{"name": grid, "method": "potential", "rules": pack, "seed": seed,
-                          "deploy_success": s}
+                          "beta": 1.0, "deploy_success": s}
                          for pack, values in success.items() for seed, s in enumerate(values)])
 
 
@@ -168,6 +172,26 @@ def test_the_progress_test_pairs_the_two_packs_under_potential():
             "seeds no signed-rank p falls below 0.0625)") in said
     assert _said(up[up["seed"] < 1], "gridworld-large", "Progress test").endswith(
         "fewer than 2 paired seeds yet.")
+
+
+def test_the_farming_test_is_made_at_every_weight_of_the_progress_pack():
+    progress = "dynamic_obstacles_progress.pl"
+    rows = [{"name": "gridworld-large", "method": method, "rules": progress, "beta": beta,
+             "seed": seed, "deploy_timeout": (0.6 if method == "dio" else 0.0) * beta / 10
+             + seed / 100, "deploy_success": 0.8}
+            for method in ("dio", "potential") for beta in (0.1, 1.0, 10.0) for seed in range(8)]
+    farming = [r for r in study_tests(pd.DataFrame(rows)) if r["test"].name == "Farming test"
+               and r["grid"] == "gridworld-large"]
+    assert [r["beta"] for r in farming] == [0.1, 1.0, 10.0]
+    assert [round(r["diff"].point, 3) for r in farming] == [0.006, 0.06, 0.6]
+    assert farming[2]["text"].startswith("Farming test at β = 10 (dio − potential")
+    # the progress test pairs potential's two packs at β = 1 only, where the crash pack runs
+    crash = [{**r, "rules": "dynamic_obstacles.pl", "deploy_success": 0.1} for r in rows
+             if r["method"] == "potential" and r["beta"] == 1.0]
+    [progress_test] = [r for r in study_tests(pd.DataFrame(rows + crash))
+                       if r["test"].name == "Progress test" and r["grid"] == "gridworld-large"]
+    assert progress_test["beta"] == 1.0 and progress_test["diff"].n == 8
+    assert progress_test["diff"].point == pytest.approx(0.7)
 
 
 def test_the_study_tests_are_holm_corrected_across_both_rooms():

@@ -40,7 +40,7 @@ PAPER_TABLES = {
 LARGE_SEEDS = 2
 #: the large-grid study: rooms where plain PPO is slow (16×16) or fails (24×24) to find the
 #: goal, the crash pack and the progress pack (crash + "this move brings the agent closer"),
-#: dio vs potential
+#: dio vs potential, the progress pack over the budget's β axis
 LARGE_GRIDS = ("gridworld-large", "gridworld-xl")
 #: a seed "learns" when its deployed policy reaches the goal in at least this share of episodes
 LEARNS = 0.5
@@ -72,8 +72,9 @@ def paper_plan(budget: str = "full", seeds: int | None = None) -> list[TrialSpec
     for grid in LARGE_GRIDS:
         # potential with the crash pack alone: does the progress label add anything to Phi?
         specs += plan(grid, betas=[0.0, 1.0], methods=["dio", "potential"], **study)
-        specs += plan(grid, betas=[1.0], methods=["dio", "potential"], rules=_progress_pack(),
-                      **study)
+        # the progress pack over the budget's weights: whether farming grows with β, and
+        # whether potential removes it at every β
+        specs += plan(grid, methods=["dio", "potential"], rules=_progress_pack(), **study)
     unique = {s.trial_id: s for s in specs}
     return sorted(unique.values(), key=lambda s: (s.seed, s.scenario, s.algo, s.method, s.alpha))
 
@@ -306,8 +307,9 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
         cells, _ = section(large)
         parts += [cells_markdown(cells, METRICS), ""]
     parts += ["## Where knowledge helps, and where shaping is gamed (larger rooms)", "",
-              "10% obstacles: `none`; `dio` with the crash pack; `dio` and `potential` with "
-              f"`{PROGRESS_PACK}` (crash, and +1 for a move towards the goal), β = 1. DIO's "
+              "10% obstacles: `none`; `dio` and `potential` with the crash pack at β = 1; "
+              f"`dio` and `potential` with `{PROGRESS_PACK}` (crash, and +1 for a move "
+              "towards the goal) at each β of the budget. DIO's "
               "term is not potential-based, so a policy can earn `progress` again and again by "
               "stepping back and forth; `potential` (F = γΦ(s′) − Φ(s)) cannot be farmed that "
               "way. Deployment timeouts are where farming shows. Φ(s) is the value of the "
@@ -397,31 +399,37 @@ def _learners_markdown(rows: list[dict], grid: str) -> str:
                              f"seeds learn{bound}."])
 
 
+Arms = dict[float, tuple[pd.DataFrame, pd.DataFrame]]
+
+
 @dataclass(frozen=True)
 class StudyTest:
-    """A paired test of the large-grid study: ``arms(room)`` gives (a, b), compared as
-    a − b on ``metric`` over seeds; ``lean(difference)`` says which way the data lean."""
+    """A paired test of the large-grid study: ``arms(room)`` gives, per β it is made at,
+    (a, b), compared as a − b on ``metric`` over seeds; ``lean(difference)`` says which way
+    the data lean."""
 
     name: str
     what: str
     metric: str
     needs: str
-    arms: Callable[[pd.DataFrame], tuple[pd.DataFrame, pd.DataFrame]]
+    arms: Callable[[pd.DataFrame], Arms]
     lean: Callable[[float], str]
 
 
-def _farming_arms(g: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+def _farming_arms(g: pd.DataFrame) -> Arms:
     prog = g[g["rules"] == PROGRESS_PACK]
-    return prog[prog["method"] == "dio"], prog[prog["method"] == "potential"]
+    return {float(beta): (arm[arm["method"] == "dio"], arm[arm["method"] == "potential"])
+            for beta, arm in prog.groupby("beta", sort=True)}
 
 
-def _progress_arms(g: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
-    pot = g[g["method"] == "potential"]
-    return pot[pot["rules"] == PROGRESS_PACK], pot[pot["rules"] != PROGRESS_PACK]
+def _progress_arms(g: pd.DataFrame) -> Arms:
+    # the crash pack runs under potential at β = 1 only
+    pot = g[(g["method"] == "potential") & np.isclose(g["beta"], 1.0)]
+    return {1.0: (pot[pot["rules"] == PROGRESS_PACK], pot[pot["rules"] != PROGRESS_PACK])}
 
 
 STUDY_TESTS = (
-    # does potential-based shaping remove the progress pack's farming?
+    # does potential-based shaping remove the progress pack's farming, at each weight?
     StudyTest("Farming test", "dio − potential, progress pack, deployment timeouts",
               "deploy_timeout", "both `dio` and `potential` with the progress pack",
               _farming_arms,
@@ -436,15 +444,19 @@ STUDY_TESTS = (
 
 
 def study_tests(df: pd.DataFrame) -> list[dict]:
-    """Every :data:`STUDY_TESTS` test in every room of :data:`LARGE_GRIDS`, Holm-corrected
-    together: one row each (``grid``, ``test``, ``diff``, ``p``, ``p_holm``, ``text``)."""
+    """Every :data:`STUDY_TESTS` test in every room of :data:`LARGE_GRIDS` at every β it is
+    made at, Holm-corrected together: one row each (``grid``, ``test``, ``beta``, ``diff``,
+    ``p``, ``p_holm``, ``text``)."""
     rows = []
     for grid in LARGE_GRIDS:
         g = df[df["name"] == grid]
         for t in STUDY_TESTS:
-            a, b = t.arms(g)
-            diff, p = _test(a, b, t.metric) if not (a.empty or b.empty) else (None, np.nan)
-            rows.append({"grid": grid, "test": t, "diff": diff, "p": p})
+            arms = {b: ab for b, ab in t.arms(g).items() if not (ab[0].empty or ab[1].empty)}
+            if not arms:
+                rows.append({"grid": grid, "test": t, "beta": None, "diff": None, "p": np.nan})
+            for beta, (a, b) in arms.items():
+                diff, p = _test(a, b, t.metric)
+                rows.append({"grid": grid, "test": t, "beta": beta, "diff": diff, "p": p})
     tested = [r for r in rows if not np.isnan(r["p"])]
     # a test's Holm p is at least its own p and at least the family's smallest p times the
     # number of tests: either bound can be what keeps it from deciding
@@ -459,13 +471,13 @@ def _study_line(r: dict, tests: int, family: str) -> str:
     t: StudyTest = r["test"]
     if r["diff"] is None:
         return f"{t.name}: needs {t.needs}."
-    diff = r["diff"]
+    name, diff = f"{t.name} at β = {r['beta']:g}", r["diff"]
     if np.isnan(r["p"]):
-        return f"{t.name}: fewer than 2 paired seeds yet."
+        return f"{name}: fewer than 2 paired seeds yet."
     why = stats.undecidable(diff.n) or family
     undecided = ("" if r["p_holm"] < ALPHA else
                  " — not decided at p < 0.05" + (f" ({why})" if why else ""))
-    return (f"{t.name} ({t.what}): {diff.cell(difference_fmt(t.metric))}, Wilcoxon "
+    return (f"{name} ({t.what}): {diff.cell(difference_fmt(t.metric))}, Wilcoxon "
             f"p = {r['p']:.3g}, Holm p = {r['p_holm']:.3g} over the study's {tests} tests: "
             f"{t.lean(diff.point)}{undecided}.")
 
