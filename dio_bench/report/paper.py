@@ -386,8 +386,9 @@ def _learners_markdown(rows: list[dict], grid: str) -> str:
                        f"{r['only_none']} | {r['p']:.3g} | {bold}{r['p_holm']:.3g}{bold} |")
     decided = [r for r in rows if r["grid"] == grid and r["p_holm"] < ALPHA]
     if decided:
-        said = "; ".join(f"{r['arm']} learns on {'more' if r['only_arm'] > r['only_none'] else 'fewer'} "
-                         f"seeds than `none`" for r in decided)
+        said = "; ".join(f"{r['arm']} learns on "
+                         f"{'more' if r['only_arm'] > r['only_none'] else 'fewer'} seeds than "
+                         "`none`" for r in decided)
         return "\n".join(out + ["", f"Decided at Holm p < 0.05: {said}."])
     # the smallest exact p of d discordant pairs is 2/2^d, and Holm multiplies the family's
     # smallest by the number of tests
@@ -451,7 +452,8 @@ def study_tests(df: pd.DataFrame) -> list[dict]:
     for grid in LARGE_GRIDS:
         g = df[df["name"] == grid]
         for t in STUDY_TESTS:
-            arms = {b: ab for b, ab in t.arms(g).items() if not (ab[0].empty or ab[1].empty)}
+            arms = {beta: ab for beta, ab in t.arms(g).items()
+                    if not (ab[0].empty or ab[1].empty)}
             if not arms:
                 rows.append({"grid": grid, "test": t, "beta": None, "diff": None, "p": np.nan})
             for beta, (a, b) in arms.items():
