@@ -117,6 +117,8 @@ def rollout(scenario: Scenario, oracle=None, *, episodes: int | None = None,
                     for k, label in enumerate(oracle.labels)}
         if ro.every_action:
             n = len(ro.every_action[0])
+            # here, not at the top: shaping imports stable-baselines3, which a rule-pack
+            # check without a potential profile does not need
             from dio_bench.shaping import best_action_value
 
             p = oracle.query_batch([f for step in ro.every_action for f in step])

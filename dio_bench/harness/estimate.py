@@ -104,6 +104,14 @@ def estimate(specs: Sequence[TrialSpec], finished: pd.DataFrame) -> list[Line]:
     return lines
 
 
+def total(lines: Iterable[Line]) -> Line:
+    """The lines summed: every trial planned, done and unpriced, and the seconds of those
+    that could be priced (0 where none could)."""
+    lines = list(lines)
+    return Line("total", "", 0, sum(ln.planned for ln in lines), sum(ln.done for ln in lines),
+                sum(ln.seconds or 0.0 for ln in lines), "", sum(ln.unpriced for ln in lines))
+
+
 def hours(seconds: float) -> str:
     """A duration as minutes, or as hours from one hour on."""
     return f"{seconds / 3600:.1f} h" if seconds >= 3600 else f"{seconds / 60:.0f} min"
@@ -118,12 +126,9 @@ def format_estimate(lines: Iterable[Line], workers: int) -> str:
              ln.time_left(workers), ln.basis) for ln in lines]
     width = [max(len(r[i]) for r in [head, *rows]) for i in range(len(head))]
     out = ["  ".join(c.ljust(w) for c, w in zip(r, width)).rstrip() for r in [head, *rows]]
-    planned = sum(ln.planned for ln in lines)
-    done = sum(ln.done for ln in lines)
-    known = sum(ln.seconds or 0.0 for ln in lines)
-    unpriced = sum(ln.unpriced for ln in lines)
-    total = (f"total: {planned} trials, {done} done, {planned - done} pending; "
-             f"≈ {hours(known / workers)} at {workers} workers")
-    if unpriced:
-        total += f", plus {unpriced} trial(s) with no finished trial to price them by"
-    return "\n".join(out + [total])
+    t = total(lines)
+    line = (f"total: {t.planned} trials, {t.done} done, {t.pending} pending; "
+            f"≈ {hours(t.seconds / workers)} at {workers} workers")
+    if t.unpriced:
+        line += f", plus {t.unpriced} trial(s) with no finished trial to price them by"
+    return "\n".join(out + [line])

@@ -261,7 +261,7 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
            specs: list[TrialSpec] | None = None) -> str:
     """The Markdown of ``paper/REPORT.md`` from export rows of ``budget`` (``specs``: the
     trials of the paper's plan, whose pending ones it counts and prices)."""
-    from dio_bench.harness.estimate import estimate, hours
+    from dio_bench.harness.estimate import estimate, hours, total
     from dio_bench.report.publish import HEADER, LEGEND, WORKERS, provenance
 
     df = df[df["budget"] == budget]
@@ -270,11 +270,11 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
     if df.empty:
         return "\n".join(parts + ["No trials of this budget yet: run `dio-bench paper`.", ""])
     parts += [f"- **{k}**: {v}" for k, v in provenance(df).items()]
-    left = estimate(specs, df) if specs else []
-    pending, seconds = sum(ln.pending for ln in left), sum(ln.seconds or 0.0 for ln in left)
-    parts += [f"- **trials of the plan not run yet**: {pending}"
-              + (f" (≈ {hours(seconds / WORKERS)} at {WORKERS} workers, priced by the finished "
-                 "trials' wall times: `dio-bench paper --dry-run`)" if pending else ""), ""]
+    left = total(estimate(specs, df) if specs else [])
+    parts += [f"- **trials of the plan not run yet**: {left.pending}"
+              + (f" (≈ {hours(left.seconds / WORKERS)} at {WORKERS} workers, priced by the "
+                 "finished trials' wall times: `dio-bench paper --dry-run`)"
+                 if left.pending else ""), ""]
     parts += ["## Our numbers in the paper's format", "", COMPARABILITY, ""]
     for density, word in DENSITIES.items():
         parts += [f"### Table {1 if density == 0.05 else 2}: {word} ({density:.0%} obstacles), "
@@ -390,10 +390,8 @@ def _learners_markdown(rows: list[dict], grid: str) -> str:
                          f"{'more' if r['only_arm'] > r['only_none'] else 'fewer'} seeds than "
                          "`none`" for r in decided)
         return "\n".join(out + ["", f"Decided at Holm p < 0.05: {said}."])
-    # the smallest exact p of d discordant pairs is 2/2^d, and Holm multiplies the family's
-    # smallest by the number of tests
     most = max((r["only_arm"] + r["only_none"] for r in tested), default=0)
-    floor = min(1.0, len(tested) * stats.smallest_p(most))
+    floor = stats.holm_floor(most, len(tested))
     bound = (f": in the study at most {most} seeds of an arm differ from `none`, so no "
              f"Holm-corrected exact p falls below {floor:.3g}" if floor >= ALPHA else "")
     return "\n".join(out + ["", "Not decided for any arm at p < 0.05 whether it changes which "

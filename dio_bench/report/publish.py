@@ -116,7 +116,7 @@ def coverage(df: pd.DataFrame) -> list[str]:
     pending, and the time left, priced from the wall times of the finished trials in ``df``
     (the scenarios that cannot finish in a sitting, with the budget they would need)."""
     from dio_bench.errors import DioError
-    from dio_bench.harness.estimate import estimate, hours
+    from dio_bench.harness.estimate import estimate, hours, total
     from dio_bench.harness.plan import plan
 
     methods = " ".join(LEADERBOARD_METHODS)
@@ -138,9 +138,9 @@ def coverage(df: pd.DataFrame) -> list[str]:
             out.append(f"| {ln.name} | {ln.planned} | {ln.done} | {ln.pending} | "
                        f"{ln.time_left(WORKERS)} | {ln.basis} |")
             left.append(ln)
-    seconds = sum(ln.seconds or 0.0 for ln in left)
-    return out + ["", f"In all {sum(ln.pending for ln in left)} trials pending, "
-                  f"≈ {hours(seconds / WORKERS)} at {WORKERS} workers. Priced by `family`: "
+    t = total(left)
+    return out + ["", f"In all {t.pending} trials pending, "
+                  f"≈ {hours(t.seconds / WORKERS)} at {WORKERS} workers. Priced by `family`: "
                   "the family's seconds per frame at another setting, a lower bound where the "
                   "setting is larger (more cells or agents per step)."]
 

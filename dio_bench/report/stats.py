@@ -164,11 +164,19 @@ def smallest_p(n: int) -> float:
     return 2.0 / 2.0**n
 
 
+def holm_floor(n: int, tests: int = 1) -> float:
+    """The smallest Holm-corrected p a family of ``tests`` tests can reach when its most
+    informative test has ``n`` pairs (signed-rank) or ``n`` discordant pairs (exact McNemar):
+    Holm multiplies the family's smallest p by ``tests``, and that p is at best
+    :func:`smallest_p`."""
+    return min(1.0, tests * smallest_p(n))
+
+
 def undecidable(n: int, tests: int = 1, alpha: float = ALPHA) -> str:
     """Why no test of ``n`` pairs among ``tests`` Holm-corrected ones can reach ``alpha`` ('' when
     one can): Holm multiplies the family's smallest p by ``tests``, and that p is at best
     :func:`smallest_p`. Says so, rather than letting "not separated" read as "no effect"."""
-    floor = min(1.0, tests * smallest_p(n))
+    floor = holm_floor(n, tests)
     if floor < alpha:
         return ""
     among = f" and {tests} tests" if tests > 1 else ""
