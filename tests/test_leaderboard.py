@@ -51,3 +51,21 @@ def test_a_section_too_small_to_decide_says_so():
     assert said[0] == ("Nothing in this section can be decided: with 5 paired seeds and "
                        "4 tests no Holm-corrected signed-rank p falls below 0.25.")
     assert not any("fewer than `none`" in s for s in said)
+
+
+def test_provenance_counts_seeds_per_arm_and_scenario():
+    from dio_bench.report.publish import provenance
+
+    one = rows().assign(name="gridworld-minimal", scenario="gridworld-minimal",
+                        deploy_episodes=100, started="t0", finished="t1")
+    said = provenance(one)["seeds"]
+    # one registered scenario at one budget: its budget's seed count is the yardstick
+    assert said == "8 (0–7); per arm 8–8 of the 20 the `full` budget plans"
+    both = export.frame([*one.to_dict("records"),
+                         *one[one["seed"] < 3].assign(name="gridworld-intermediate",
+                                                      scenario="gridworld-intermediate",
+                                                      trial_id=lambda d: d["trial_id"] + "i")
+                         .to_dict("records")])
+    p = provenance(both)
+    # `none` on two rooms is two arms (8 and 3 seeds), not one arm of 11
+    assert p["seeds"] == "8 (0–7); per arm 3–8" and p["arms"] == "6"

@@ -62,6 +62,41 @@ def test_an_extreme_claim_needs_the_arm_first_and_separated_from_the_runner_up()
     assert row["verdict"] == "contradicted" and "α = 1 is the most extreme" in row["number"]
 
 
+def algo_rows(algo: str, arms: dict[float, tuple[float, float]], seeds: int = 10):
+    """Synthetic rows of ``algo`` on the intermediate room: arms[β] = (training failures,
+    deployment success), β = 0 being ``none``; seeds differ a little so every pair is signed."""
+    out = []
+    for beta, (failures, success) in arms.items():
+        for seed in range(seeds):
+            out.append({"name": "gridworld-intermediate", "scenario": "gridworld-intermediate",
+                        "algo": algo, "hyperparams": "{}", "budget": "full", "frames": 250_000,
+                        "method": "none" if beta == 0 else "dio",
+                        "rules": "" if beta == 0 else "dynamic_obstacles.pl",
+                        "alpha": beta * 64, "beta": beta, "tau": np.nan, "seed": seed,
+                        "train_failure": failures + seed * 10,
+                        "deploy_success": success + seed * 0.001})
+    return pd.DataFrame(out)
+
+
+def test_dio_works_with_an_algorithm_only_with_fewer_crashes_and_a_better_policy():
+    claim = "DIO works with any RL algorithm: A2C"
+    good = algo_rows("a2c", {0.0: (5000, 0.7), 1.0: (4000, 0.8)})
+    assert verdict(good, claim) == "holds"
+    # fewer training crashes from a policy that stopped reaching the goal is not "works"
+    collapsed = algo_rows("a2c", {0.0: (5000, 0.7), 1.0: (4500, 0.6), 10.0: (3000, 0.0)})
+    v = verdicts(collapsed).set_index("claim")
+    row = v.loc[v.index.str.startswith(claim)].iloc[0]
+    assert row["verdict"] == "contradicted" and "no β has both" in row["number"]
+    # the β that passes both parts is the one reported, its p corrected for the β tried
+    mixed = algo_rows("a2c", {0.0: (5000, 0.7), 1.0: (4500, 0.8), 10.0: (3000, 0.0)})
+    v = verdicts(mixed).set_index("claim")
+    row = v.loc[v.index.str.startswith(claim)].iloc[0]
+    assert row["verdict"] == "holds" and "β = 1 − none" in row["number"]
+    assert row["p"] == pytest.approx(2 * 0.001953125)
+    assert verdict(algo_rows("a2c", {0.0: (5000, 0.7), 1.0: (4000, 0.8)}, seeds=3),
+                   claim).startswith("not decided")
+
+
 def test_claims_are_holm_corrected_across_the_report():
     assert len(CLAIMS) >= 8
     v = verdicts(rows(10, {0.0: 5000, 1.0: 4000, 3.0: 5000}))

@@ -86,7 +86,8 @@ class Claim:
     ``kind``: ``vs_none`` (the α arm against α = 0 at the same seeds, in ``direction``),
     ``extreme`` (the α arm is the most extreme of the paper's α values on ``metric``, in
     ``direction``: tested against the runner-up), or ``algorithm`` (DIO against ``none`` for
-    ``algo``, at any β of the protocol's axis).
+    ``algo`` at some β of the protocol's axis: fewer training failures and a higher deployment
+    success, both; :func:`_decide_algorithm`).
     """
 
     text: str
@@ -141,26 +142,51 @@ Verdict = tuple[str, str, float]
 
 
 def _decide_algorithm(claim: Claim, g: pd.DataFrame) -> Verdict:
-    """DIO works with this algorithm: some β has fewer training failures than its α = 0."""
+    """DIO works with this algorithm, as the paper's conclusion puts it: "less crashes during
+    training and ... better policies". At a β of the axis that means fewer training failures
+    than ``none`` *and* a higher deployment success at the same seeds; one without the other
+    (fewer crashes from a policy that has stopped reaching the goal) does not count.
+
+    Per β this is an intersection-union test: the claim's p there is the larger of the two
+    parts' signed-rank p. It holds if some β passes; the β is chosen by that p, so its p is
+    multiplied by the number of β tried. It is contradicted if every β fails: a β fails when a
+    part goes the wrong way (p: twice the smaller of the wrong-going parts' p, as either may
+    fail it), and the weakest such failure is the claim's p.
+    """
     if g.empty:
         return "no data yet", f"no {claim.algo} trials at this density", np.nan
     base = _dio_at(g, 0.0)
-    best = None
+    tried = []  # (beta, train difference, its p, deployment difference, its p)
     for alpha in sorted(set(g.loc[g["method"] == "dio", "alpha"])):
-        diff, p = _test(_dio_at(g, alpha), base, claim.metric)
-        dep, p_dep = _test(_dio_at(g, alpha), base, "deploy_success")
-        if diff.n and (best is None or p < best[1]):
-            best = (alpha, p, diff, dep, p_dep)
-    if best is None:
+        arm = _dio_at(g, alpha)
+        diff, p = _test(arm, base, claim.metric)
+        dep, p_dep = _test(arm, base, "deploy_success")
+        if diff.n:
+            tried.append((float(arm["beta"].iloc[0]), diff, p, dep, p_dep))
+    if not tried:
         return "no data yet", f"no paired {claim.algo} dio and none trials", np.nan
-    alpha, p, diff, dep, p_dep = best
-    beta = float(_dio_at(g, alpha)["beta"].iloc[0])
-    improves = (diff.point < 0) == (claim.direction == "lower")
-    text = (f"{claim.algo} dio β = {beta:g} − none: train failures "
-            f"{diff.cell(difference_fmt(claim.metric))}, p = {p:.3g}; deploy success "
-            f"{dep.cell(difference_fmt('deploy_success'))}, p = {p_dep:.3g} "
-            "(the β with the smallest p)")
-    return ("holds" if improves else "contradicted"), text, p
+
+    def wrong(t) -> list[float]:
+        _, diff, p, dep, p_dep = t
+        fewer = (diff.point < 0) == (claim.direction == "lower")
+        return [q for q, ok in ((p, fewer), (p_dep, dep.point > 0)) if not ok]
+
+    def text(t) -> str:
+        beta, diff, p, dep, p_dep = t
+        return (f"{claim.algo} dio β = {beta:g} − none: train failures "
+                f"{diff.cell(difference_fmt(claim.metric))}, p = {p:.3g}; deploy success "
+                f"{dep.cell(difference_fmt('deploy_success'))}, p = {p_dep:.3g}")
+
+    passing = [t for t in tried if not wrong(t)]
+    if passing:
+        best = min(passing, key=lambda t: max(t[2], t[4]))
+        p = min(1.0, len(tried) * max(best[2], best[4]))
+        return "holds", (f"{text(best)} (both must hold: the larger p × {len(tried)} β "
+                         "tried)"), p
+    weakest = max(tried, key=lambda t: min(wrong(t)))
+    p = min(1.0, 2 * min(wrong(weakest)))
+    return "contradicted", (f"no β has both fewer training failures and a higher deployment "
+                            f"success; the weakest failure: {text(weakest)}"), p
 
 
 def _decide_vs_none(claim: Claim, g: pd.DataFrame) -> Verdict:
@@ -283,7 +309,11 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
     parts += ["## The paper's claims (§7) on our data", "",
               "Each claim is tested on paired seeds (Wilcoxon signed-rank), Holm-corrected "
               "across the claims; \"not decided\" means the data do not separate the arms at "
-              "p < 0.05 after correction, whichever way they lean.", "",
+              "p < 0.05 after correction, whichever way they lean. \"DIO works with any RL "
+              "algorithm\" takes the paper's conclusion at its word, fewer crashes in training "
+              "and better policies: at some β, both fewer training failures and a higher "
+              "deployment success than `none` (the larger of the two p, times the β tried); "
+              "it is contradicted when every β fails one of the two.", "",
               "| claim | verdict | the number that decides it | p | p (Holm) |",
               "|---|---|---|---|---|"]
     for _, r in v.iterrows():

@@ -30,12 +30,15 @@ def _join(values) -> str:
 def provenance(df: pd.DataFrame) -> dict[str, str]:
     """Where the numbers of a set of export rows come from, and how complete they are."""
     seeds = sorted(set(df["seed"].astype(int)))
-    per_arm = df.groupby(["algo", "hyperparams", "method", "rules", "alpha", "tau"],
+    # an arm is counted per scenario: `none` on two rooms is two arms of n seeds, not one of 2n
+    per_arm = df.groupby(["name", "algo", "hyperparams", "method", "rules", "alpha", "tau"],
                          dropna=False).size()
     planned = ""
     scen = registry().get(str(df["scenario"].iloc[0]))
     budget = str(df["budget"].iloc[0])
-    if scen is not None and budget in scen.budgets:
+    # the budget's seed count is only a yardstick for rows of one scenario at one budget
+    if (scen is not None and budget in scen.budgets and df["name"].nunique() == 1
+            and df["budget"].nunique() == 1):
         planned = f" of the {scen.budgets[budget].seeds} the `{budget}` budget plans"
     hp = {f"{a}: {h}" for a, h in zip(df["algo"], df["hyperparams"])}
     trusted = (df["trusted_rules"].astype(str) == "True") if "trusted_rules" in df else \
