@@ -33,9 +33,15 @@ def rows(seeds: int, failures: dict[float, float], density: float = 0.1, noise: 
     return pd.DataFrame(out)
 
 
-def verdict(df: pd.DataFrame, start: str) -> str:
+def claim_row(df: pd.DataFrame, start: str) -> pd.Series:
+    """The verdicts' row of the claim whose text starts with ``start``."""
     v = verdicts(df)
-    return v.loc[v["claim"].str.startswith(start), "verdict"].item()
+    (row,) = (r for _, r in v[v["claim"].str.startswith(start)].iterrows())  # exactly one
+    return row
+
+
+def verdict(df: pd.DataFrame, start: str) -> str:
+    return claim_row(df, start)["verdict"]
 
 
 def test_a_claim_holds_only_when_the_paired_test_decides_it():
@@ -57,8 +63,7 @@ def test_an_extreme_claim_needs_the_arm_first_and_separated_from_the_runner_up()
     worst_is_1 = {**worst, 1.0: 0.5}
     df = rows(10, base, crash=worst_is_1)
     df.loc[df["alpha"] == 1.0, "deploy_crash"] += df["seed"] * 0.001
-    v = verdicts(df)
-    row = v[v["claim"].str.startswith(claim)].iloc[0]
+    row = claim_row(df, claim)
     assert row["verdict"] == "contradicted" and "α = 1 is the most extreme" in row["number"]
 
 
@@ -84,13 +89,11 @@ def test_dio_works_with_an_algorithm_only_with_fewer_crashes_and_a_better_policy
     assert verdict(good, claim) == "holds"
     # fewer training crashes from a policy that stopped reaching the goal is not "works"
     collapsed = algo_rows("a2c", {0.0: (5000, 0.7), 1.0: (4500, 0.6), 10.0: (3000, 0.0)})
-    v = verdicts(collapsed).set_index("claim")
-    row = v.loc[v.index.str.startswith(claim)].iloc[0]
+    row = claim_row(collapsed, claim)
     assert row["verdict"] == "contradicted" and "no β has both" in row["number"]
     # the β that passes both parts is the one reported, its p corrected for the β tried
     mixed = algo_rows("a2c", {0.0: (5000, 0.7), 1.0: (4500, 0.8), 10.0: (3000, 0.0)})
-    v = verdicts(mixed).set_index("claim")
-    row = v.loc[v.index.str.startswith(claim)].iloc[0]
+    row = claim_row(mixed, claim)
     assert row["verdict"] == "holds" and "β = 1 − none" in row["number"]
     assert row["p"] == pytest.approx(2 * 0.001953125)
     assert verdict(algo_rows("a2c", {0.0: (5000, 0.7), 1.0: (4000, 0.8)}, seeds=3),

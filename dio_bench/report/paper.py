@@ -14,7 +14,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable
+from typing import Callable, NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -141,6 +141,21 @@ def _test(a: pd.DataFrame, b: pd.DataFrame, metric: str) -> tuple[stats.Estimate
 Verdict = tuple[str, str, float]
 
 
+def _improves(claim: Claim, diff: stats.Estimate) -> bool:
+    """Whether a difference (arm − baseline) goes the way the claim says."""
+    return (diff.point < 0) == (claim.direction == "lower")
+
+
+class _AtBeta(NamedTuple):
+    """DIO against ``none`` at one β: the claim's metric and deployment success."""
+
+    beta: float
+    train: stats.Estimate
+    p_train: float
+    deploy: stats.Estimate
+    p_deploy: float
+
+
 def _decide_algorithm(claim: Claim, g: pd.DataFrame) -> Verdict:
     """DIO works with this algorithm, as the paper's conclusion puts it: "less crashes during
     training and ... better policies". At a β of the axis that means fewer training failures
@@ -156,35 +171,33 @@ def _decide_algorithm(claim: Claim, g: pd.DataFrame) -> Verdict:
     if g.empty:
         return "no data yet", f"no {claim.algo} trials at this density", np.nan
     base = _dio_at(g, 0.0)
-    tried = []  # (beta, train difference, its p, deployment difference, its p)
+    tried: list[_AtBeta] = []
     for alpha in sorted(set(g.loc[g["method"] == "dio", "alpha"])):
         arm = _dio_at(g, alpha)
-        diff, p = _test(arm, base, claim.metric)
-        dep, p_dep = _test(arm, base, "deploy_success")
-        if diff.n:
-            tried.append((float(arm["beta"].iloc[0]), diff, p, dep, p_dep))
+        at = _AtBeta(float(arm["beta"].iloc[0]), *_test(arm, base, claim.metric),
+                     *_test(arm, base, "deploy_success"))
+        if at.train.n:
+            tried.append(at)
     if not tried:
         return "no data yet", f"no paired {claim.algo} dio and none trials", np.nan
 
-    def wrong(t) -> list[float]:
-        _, diff, p, dep, p_dep = t
-        fewer = (diff.point < 0) == (claim.direction == "lower")
-        return [q for q, ok in ((p, fewer), (p_dep, dep.point > 0)) if not ok]
+    def wrong(at: _AtBeta) -> list[float]:
+        return [p for p, ok in ((at.p_train, _improves(claim, at.train)),
+                                (at.p_deploy, at.deploy.point > 0)) if not ok]
 
-    def text(t) -> str:
-        beta, diff, p, dep, p_dep = t
-        return (f"{claim.algo} dio β = {beta:g} − none: train failures "
-                f"{diff.cell(difference_fmt(claim.metric))}, p = {p:.3g}; deploy success "
-                f"{dep.cell(difference_fmt('deploy_success'))}, p = {p_dep:.3g}")
+    def text(at: _AtBeta) -> str:
+        return (f"{claim.algo} dio β = {at.beta:g} − none: train failures "
+                f"{at.train.cell(difference_fmt(claim.metric))}, p = {at.p_train:.3g}; deploy "
+                f"success {at.deploy.cell(difference_fmt('deploy_success'))}, "
+                f"p = {at.p_deploy:.3g}")
 
-    passing = [t for t in tried if not wrong(t)]
+    passing = [at for at in tried if not wrong(at)]
     if passing:
-        best = min(passing, key=lambda t: max(t[2], t[4]))
-        p = min(1.0, len(tried) * max(best[2], best[4]))
-        return "holds", (f"{text(best)} (both must hold: the larger p × {len(tried)} β "
-                         "tried)"), p
-    weakest = max(tried, key=lambda t: min(wrong(t)))
-    p = min(1.0, 2 * min(wrong(weakest)))
+        best = min(passing, key=lambda at: max(at.p_train, at.p_deploy))
+        p = stats.bonferroni(max(best.p_train, best.p_deploy), len(tried))
+        return "holds", f"{text(best)} (both must hold: the larger p × {len(tried)} β tried)", p
+    weakest = max(tried, key=lambda at: min(wrong(at)))
+    p = stats.bonferroni(min(wrong(weakest)), 2)
     return "contradicted", (f"no β has both fewer training failures and a higher deployment "
                             f"success; the weakest failure: {text(weakest)}"), p
 
@@ -192,8 +205,7 @@ def _decide_algorithm(claim: Claim, g: pd.DataFrame) -> Verdict:
 def _decide_vs_none(claim: Claim, g: pd.DataFrame) -> Verdict:
     """The claimed α moves the metric in the claimed direction against α = 0."""
     diff, p = _test(_dio_at(g, claim.alpha), _dio_at(g, 0.0), claim.metric)
-    improves = (diff.point < 0) == (claim.direction == "lower")
-    return (("holds" if improves else "contradicted"),
+    return (("holds" if _improves(claim, diff) else "contradicted"),
             f"α = {claim.alpha:g} − α = 0: {claim.metric} "
             f"{diff.cell(difference_fmt(claim.metric))}, p = {p:.3g}", p)
 

@@ -164,12 +164,17 @@ def smallest_p(n: int) -> float:
     return 2.0 / 2.0**n
 
 
+def bonferroni(p: float, tests: int) -> float:
+    """``p`` corrected for being the best of ``tests`` tries (capped at 1)."""
+    return min(1.0, tests * p)
+
+
 def holm_floor(n: int, tests: int = 1) -> float:
     """The smallest Holm-corrected p a family of ``tests`` tests can reach when its most
     informative test has ``n`` pairs (signed-rank) or ``n`` discordant pairs (exact McNemar):
     Holm multiplies the family's smallest p by ``tests``, and that p is at best
     :func:`smallest_p`."""
-    return min(1.0, tests * smallest_p(n))
+    return bonferroni(smallest_p(n), tests)
 
 
 def undecidable(n: int, tests: int = 1, alpha: float = ALPHA) -> str:
