@@ -36,8 +36,9 @@ def rows(seeds: int, failures: dict[float, float], density: float = 0.1, noise: 
 def claim_row(df: pd.DataFrame, start: str) -> pd.Series:
     """The verdicts' row of the claim whose text starts with ``start``."""
     v = verdicts(df)
-    (row,) = (r for _, r in v[v["claim"].str.startswith(start)].iterrows())  # exactly one
-    return row
+    match = v[v["claim"].str.startswith(start)]
+    assert len(match) == 1, f"{len(match)} claims start with {start!r}"
+    return match.iloc[0]
 
 
 def verdict(df: pd.DataFrame, start: str) -> str:
