@@ -38,7 +38,7 @@ TRAINING = (["train_episodes", "train_success", "train_failure", "train_timeout"
             + ["convergence", "converged", "converged_at", "train_fps"])
 DEPLOYMENT = ([f"deploy_{k}{s}" for k in ("success", "crash", "timeout") for s in ("", "_lo", "_hi")]
               + ["deploy_length", "deploy_length_success_only", "deploy_spl", "deploy_return"])
-PROVENANCE = ["version", "commit", "started", "finished", "wall_s"]
+PROVENANCE = ["version", "commit", "cpu", "started", "finished", "wall_s"]
 COLUMNS = IDENTITY + TRAINING + DEPLOYMENT + PROVENANCE
 #: what a file must have to be read as an export
 REQUIRED = ["trial_id", "name", "method", "algo", "alpha", "beta", "seed", "budget", "frames",
@@ -91,7 +91,8 @@ def parse(text: str, source: str = "<export>") -> pd.DataFrame:
     """Export rows from CSV text; a file that is not an export raises a one-line DioError."""
     try:
         df = pd.read_csv(io.StringIO(text), dtype={"trial_id": str, "rules_sha": str,
-                                                   "source_sha": str, "commit": str},
+                                                   "source_sha": str, "commit": str,
+                                                   "cpu": str},
                          keep_default_na=True)
     except pd.errors.EmptyDataError:
         raise DioError(f"{source}: empty file, not a dio-bench export") from None
@@ -108,7 +109,7 @@ def parse(text: str, source: str = "<export>") -> pd.DataFrame:
         bad = pd.to_numeric(df[col], errors="coerce").isna() & df[col].notna()
         if bad.any():
             raise DioError(f"{source}:{int(df.index[bad][0]) + 2}: column {col!r} is not a number")
-    for col in ("commit", "rules", "rules_sha", "source_sha"):
+    for col in ("commit", "cpu", "rules", "rules_sha", "source_sha"):
         if col in df.columns:  # text columns: an empty cell is "", not a float NaN
             df[col] = df[col].astype(object).where(df[col].notna(), "").astype(str)
     return df

@@ -30,6 +30,16 @@ def test_same_rows_same_bytes_in_any_order():
     assert list(df["seed"]) == [0, 1, 2, 3, 4] and ex.to_text(df) == ex.to_text(rows)
 
 
+def test_cpu_kernels_are_kept_and_older_rows_read_as_not_recorded():
+    from dio_bench.report.publish import provenance
+
+    # an export from before the column
+    older = ex.parse(ex.to_text([row(0)])).drop(columns="cpu").to_csv(index=False)
+    both = ex.parse(ex.to_text([*ex.parse(older).to_dict("records"), row(1, cpu="AVX2 AMD EPYC")]))
+    assert list(both["cpu"]) == ["", "AVX2 AMD EPYC"]
+    assert provenance(both)["CPU kernels"] == "not recorded (1), AVX2 AMD EPYC (1)"
+
+
 def test_merge_adds_and_replaces_by_trial_id(tmp_path):
     path = tmp_path / "t.csv"
     ex.merge(path, [row(0), row(1)])

@@ -64,8 +64,10 @@ def test_run_twice_trains_nothing_and_prints_the_same_table(tmp_path, capsys):
     text = md.read_text()
     for field in ("budget", "seeds", "rule packs", "algorithm (resolved hyperparameters)",
                   "library versions", "scenario source", "dio-bench version", "commit",
-                  "trials run"):
+                  "CPU kernels", "trials run"):
         assert f"**{field}**" in text
+    from dio_bench.harness.spec import cpu_kernels
+    assert f"**CPU kernels**: {cpu_kernels()} (2)" in text
     assert "**trusted rule packs (--trust-rules: may load code)**: none" in text
     assert "dynamic_obstacles.pl (" in text
 

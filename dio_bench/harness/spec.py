@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import platform
 from dataclasses import asdict, dataclass, field
 from importlib import metadata
 from typing import Any, Iterable
@@ -33,6 +34,30 @@ def library_versions(names: Iterable[str]) -> dict[str, str]:
         except metadata.PackageNotFoundError:
             out[name] = "absent"
     return out
+
+
+def cpu_kernels() -> str:
+    """The CPU kernels torch computes with on this machine: its capability (``AVX512``,
+    ``AVX2``, …) and the processor's name.
+
+    A seed fixes a trial only on the same kernels: the same trial on an AVX-512 and on an
+    AVX2 machine parts after a few thousand frames (``docs/reproducibility.md``). So each
+    trial records them, but they stay out of its id: the id is fixed by the driver before a
+    worker (perhaps another machine's, under Ray) runs the trial, and a sweep must be able to
+    continue on another machine from the export alone.
+    """
+    import torch
+
+    name = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
+            for line in f.read(1 << 16).splitlines():  # the first processor's block is enough
+                if line.startswith("model name"):
+                    name = line.split(":", 1)[1].strip()
+                    break
+    except OSError:  # not Linux: keep platform's answer
+        pass
+    return f"{torch.backends.cpu.get_cpu_capability()} {name}".strip()
 
 
 #: fields that do not shape a trial's result: kept for provenance, left out of the id

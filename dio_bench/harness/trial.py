@@ -1,7 +1,8 @@
 """One trial: train a learner on the method's shaped environment for exactly the budget's
 frames, then deploy the policy on the environment's reward. A seed fixes the trial: the same
-spec twice gives the same numbers, and seed k of every arm sees the same environment seeds
-(training: ``seed + i`` for copy i; deployment: :func:`~dio_bench.harness.deploy.episode_seeds`).
+spec twice on the same CPU kernels (:func:`~dio_bench.harness.spec.cpu_kernels`) gives the
+same numbers, and seed k of every arm sees the same environment seeds (training: ``seed + i``
+for copy i; deployment: :func:`~dio_bench.harness.deploy.episode_seeds`).
 
 The pieces live apart: identity in :mod:`.spec`, the training callback in :mod:`.monitor`,
 deployment in :mod:`.deploy`, the figures in :mod:`.summary`; this module composes them.
@@ -19,7 +20,7 @@ from typing import Any, Callable
 from dio_bench import __version__, algorithms, methods
 from dio_bench.harness.deploy import deploy
 from dio_bench.harness.monitor import RewardLogger, TrainingMonitor
-from dio_bench.harness.spec import TrialSpec
+from dio_bench.harness.spec import TrialSpec, cpu_kernels
 from dio_bench.harness.summary import summarize
 from dio_bench.scenarios import Scenario, get
 
@@ -80,6 +81,7 @@ def run_trial(spec: TrialSpec, report: Callable[[int], None] | None = None,
     summary = summarize(monitor.curve, episodes, optimal, scenario.step_metrics,
                         scenario.final_metrics)
     summary["train_fps"] = summary["frames_trained"] / train_s
+    summary["cpu"] = cpu_kernels()  # provenance: the numbers are exact only on these kernels
     if monitor.interventions is not None:
         summary["train_shield_rate"] = monitor.interventions / max(monitor.steps, 1)
     if scenario.deploy is None:  # a scenario with its own deployment has only that one

@@ -61,8 +61,17 @@ def provenance(df: pd.DataFrame) -> dict[str, str]:
         "dio-bench version": _join(df["version"]),
         "commit": _join(df["commit"]) or "unknown (run from an installed copy: see the version "
                                          "and the scenario source hash)",
+        "CPU kernels": _cpus(df),
         "trials run": f"{df['started'].min()} … {df['finished'].max()}",
     }
+
+
+def _cpus(df: pd.DataFrame) -> str:
+    """The CPU kernels the rows ran on, with their counts; rows from before dio-bench
+    recorded them are counted as such."""
+    cpu = df["cpu"] if "cpu" in df else pd.Series("", index=df.index)
+    counts = cpu.astype(str).value_counts()
+    return ", ".join(f"{c or 'not recorded'} ({n})" for c, n in sorted(counts.items()))
 
 
 LEGEND = ("Cells: interquartile mean over seeds [95% bootstrap CI] n=seeds. Training failures "
