@@ -119,7 +119,10 @@ def run_benchmarks(out: Path, baseline: Path, *, update: bool) -> Outcome:
             raise DioError(f"nightly: no benchmark baseline at {baseline} (record one with "
                            "dio-bench nightly --update-baseline)")
         cmd += [f"--benchmark-compare={baseline}", f"--benchmark-compare-fail={BENCH_FAIL}"]
-    proc = subprocess.run(cmd, capture_output=True, text=True)
+    # the benchmarks get a pytest of their own: pytest-benchmark disables itself (and then
+    # refuses --benchmark-only) in a process that inherits an xdist worker's environment
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PYTEST_XDIST_")}
+    proc = subprocess.run(cmd, capture_output=True, text=True, env=env)
     (out / "benchmarks.log").write_text(proc.stdout + proc.stderr)
     if proc.returncode != 0:
         failed = [line.strip() for line in (proc.stdout + proc.stderr).splitlines()
