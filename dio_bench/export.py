@@ -40,6 +40,8 @@ DEPLOYMENT = ([f"deploy_{k}{s}" for k in ("success", "crash", "timeout") for s i
               + ["deploy_length", "deploy_length_success_only", "deploy_spl", "deploy_return"])
 PROVENANCE = ["version", "commit", "cpu", "started", "finished", "wall_s"]
 COLUMNS = IDENTITY + TRAINING + DEPLOYMENT + PROVENANCE
+#: columns read as text, an empty cell as "" (never a number, never a float NaN)
+TEXT = ["trial_id", "commit", "cpu", "rules", "rules_sha", "source_sha"]
 #: what a file must have to be read as an export
 REQUIRED = ["trial_id", "name", "method", "algo", "alpha", "beta", "seed", "budget", "frames",
             "frames_trained", "train_failure", "deploy_success"]
@@ -90,10 +92,7 @@ def to_text(rows: Iterable[dict[str, Any]] | pd.DataFrame) -> str:
 def parse(text: str, source: str = "<export>") -> pd.DataFrame:
     """Export rows from CSV text; a file that is not an export raises a one-line DioError."""
     try:
-        df = pd.read_csv(io.StringIO(text), dtype={"trial_id": str, "rules_sha": str,
-                                                   "source_sha": str, "commit": str,
-                                                   "cpu": str},
-                         keep_default_na=True)
+        df = pd.read_csv(io.StringIO(text), dtype=dict.fromkeys(TEXT, str), keep_default_na=True)
     except pd.errors.EmptyDataError:
         raise DioError(f"{source}: empty file, not a dio-bench export") from None
     except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as err:
@@ -109,8 +108,8 @@ def parse(text: str, source: str = "<export>") -> pd.DataFrame:
         bad = pd.to_numeric(df[col], errors="coerce").isna() & df[col].notna()
         if bad.any():
             raise DioError(f"{source}:{int(df.index[bad][0]) + 2}: column {col!r} is not a number")
-    for col in ("commit", "cpu", "rules", "rules_sha", "source_sha"):
-        if col in df.columns:  # text columns: an empty cell is "", not a float NaN
+    for col in TEXT:
+        if col in df.columns:
             df[col] = df[col].astype(object).where(df[col].notna(), "").astype(str)
     return df
 

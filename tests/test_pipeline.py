@@ -12,6 +12,7 @@ import time
 import pytest
 
 from dio_bench.cli import main
+from dio_bench.harness.spec import cpu_kernels
 from dio_bench.store import Store
 
 TINY = ["--frames", "2048", "--seeds", "1", "--deploy-episodes", "3", "--no-progress"]
@@ -66,7 +67,6 @@ def test_run_twice_trains_nothing_and_prints_the_same_table(tmp_path, capsys):
                   "library versions", "scenario source", "dio-bench version", "commit",
                   "CPU kernels", "trials run"):
         assert f"**{field}**" in text
-    from dio_bench.harness.spec import cpu_kernels
     assert f"**CPU kernels**: {cpu_kernels()} (2)" in text
     assert "**trusted rule packs (--trust-rules: may load code)**: none" in text
     assert "dynamic_obstacles.pl (" in text

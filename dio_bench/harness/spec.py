@@ -48,15 +48,17 @@ def cpu_kernels() -> str:
     """
     import torch
 
-    name = platform.processor() or platform.machine()
+    name = ""
     try:
         with open("/proc/cpuinfo", encoding="utf-8", errors="replace") as f:
             for line in f.read(1 << 16).splitlines():  # the first processor's block is enough
                 if line.startswith("model name"):
                     name = line.split(":", 1)[1].strip()
                     break
-    except OSError:  # not Linux: keep platform's answer
+    except OSError:  # not Linux
         pass
+    # platform.processor() runs `uname -p` in a subprocess on Linux: only where /proc says nothing
+    name = name or platform.processor() or platform.machine()
     return f"{torch.backends.cpu.get_cpu_capability()} {name}".strip()
 
 

@@ -69,8 +69,7 @@ def provenance(df: pd.DataFrame) -> dict[str, str]:
 def _cpus(df: pd.DataFrame) -> str:
     """The CPU kernels the rows ran on, with their counts; rows from before dio-bench
     recorded them are counted as such."""
-    cpu = df["cpu"] if "cpu" in df else pd.Series("", index=df.index)
-    counts = cpu.astype(str).value_counts()
+    counts = df.get("cpu", pd.Series("", index=df.index)).astype(str).value_counts()
     return ", ".join(f"{c or 'not recorded'} ({n})" for c, n in sorted(counts.items()))
 
 
