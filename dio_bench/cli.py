@@ -231,12 +231,10 @@ def _dry_run(specs, results: str | None, export: str | None, workers: int | None
 
 
 def cmd_run(args) -> int:
+    # only what validates the arguments before the plan: a wrong flag is answered in about a
+    # second, not after importing torch, stable-baselines3 and scipy (several seconds)
     from dio_bench.algorithms import parse_overrides
-    from dio_bench.export import atomic_write
-    from dio_bench.harness.executors import run_sweep
     from dio_bench.harness.plan import PAPER_ALPHAS, plan
-    from dio_bench.report.publish import page
-    from dio_bench.store import Store
 
     _check_workers(args.workers)
     if args.tensorboard is not None:
@@ -258,6 +256,11 @@ def cmd_run(args) -> int:
                  taus=args.tau)
     if args.dry_run:
         return _dry_run(specs, args.results, args.export, args.workers)
+    from dio_bench.export import atomic_write
+    from dio_bench.harness.executors import run_sweep
+    from dio_bench.report.publish import page
+    from dio_bench.store import Store
+
     store = Store(args.results)
     sweep = run_sweep(store, specs, progress=not args.no_progress, export=args.export,
                       tensorboard=args.tensorboard, executor=args.executor,

@@ -2,7 +2,8 @@
 checks against what is committed.
 
 - **Speed**: the oracle benchmarks (``benchmarks/test_oracle_speed.py``) through
-  pytest-benchmark's ``--benchmark-compare-fail`` against ``benchmarks/baseline/oracle.json``.
+  pytest-benchmark's ``--benchmark-compare-fail`` against ``benchmarks/baseline/oracle.json``,
+  when that baseline was recorded on this machine's processor (another's is not compared).
 - **Results**: each arm's mean deployment success and training failure rate against the
   committed nightly leaderboard's export (``leaderboards/nightly/trials.csv``), within
   :data:`TOLERANCE`.
@@ -14,8 +15,8 @@ benchmarks the committed baseline (review the diff before committing it).
 
 from __future__ import annotations
 
-import os
 import json
+import os
 import subprocess
 import sys
 import time
@@ -102,6 +103,27 @@ def _label(arm) -> str:
     return f"{name} {algo} {method} {weight}"
 
 
+def this_cpu() -> str:
+    """This machine's processor as pytest-benchmark records it (py-cpuinfo's ``brand_raw``)."""
+    try:
+        import cpuinfo
+    except ImportError:
+        raise DioError("nightly: the oracle benchmarks need the test extra: "
+                       "pip install 'dio-bench[test]'") from None
+    return str(cpuinfo.get_cpu_info().get("brand_raw", "unknown"))
+
+
+def baseline_cpu(path: Path) -> str:
+    """The processor a pytest-benchmark JSON was recorded on; a file that is not one is a
+    one-line error naming it."""
+    try:
+        data = json.loads(path.read_text())
+        return str(data["machine_info"]["cpu"].get("brand_raw", "unknown"))
+    except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError) as err:
+        raise DioError(f"nightly: {path} is not a pytest-benchmark JSON with machine_info "
+                       f"({type(err).__name__})") from None
+
+
 def run_benchmarks(out: Path, baseline: Path, *, update: bool) -> Outcome:
     """The oracle benchmarks, compared with (or, ``update``: recorded as) the baseline."""
     from dio_bench import export as export_mod
@@ -118,6 +140,15 @@ def run_benchmarks(out: Path, baseline: Path, *, update: bool) -> Outcome:
         if not baseline.is_file():
             raise DioError(f"nightly: no benchmark baseline at {baseline} (record one with "
                            "dio-bench nightly --update-baseline)")
+        theirs, ours = baseline_cpu(baseline), this_cpu()
+        if theirs != ours:
+            # another processor's medians say nothing about this code's speed: measured here,
+            # the committed Xeon baseline reads as a 2-4x "regression" on an AMD EPYC
+            result.problems.append(
+                f"oracle benchmarks not compared: {baseline} was recorded on {theirs!r}, this "
+                f"machine is {ours!r} (a speed baseline belongs to its machine: record this "
+                "one's with dio-bench nightly --only bench --update-baseline)")
+            return result
         cmd += [f"--benchmark-compare={baseline}", f"--benchmark-compare-fail={BENCH_FAIL}"]
     # the benchmarks get a pytest of their own: pytest-benchmark disables itself (and then
     # refuses --benchmark-only) in a process that inherits an xdist worker's environment

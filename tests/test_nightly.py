@@ -3,6 +3,7 @@ a stated tolerance), and the oracle benchmarks against their committed baseline.
 
 from __future__ import annotations
 
+import json
 import os
 import subprocess
 import sys
@@ -12,9 +13,10 @@ import pytest
 
 from dio_bench import export
 from dio_bench.cli import main
-from dio_bench.nightly import TOLERANCE, compare_results, representatives
+from dio_bench.nightly import TOLERANCE, compare_results, representatives, this_cpu
 
 ROOT = Path(__file__).resolve().parent.parent
+BENCH_BASELINE = ROOT / "benchmarks" / "baseline" / "oracle.json"
 
 
 @pytest.fixture(scope="module")
@@ -92,13 +94,44 @@ def test_committed_nightly_leaderboard_regenerates_from_its_export(tmp_path, cap
         assert (tmp_path / name).read_bytes() == (committed / name).read_bytes(), name
 
 
+def _nightly_bench(tmp_path, *args: str, env=None) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "dio_bench.cli", "nightly", "--only", "bench",
+                           *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
+
+
 @pytest.mark.slow
 def test_a_slowed_oracle_fails_the_benchmark_check(tmp_path):
+    # against a baseline recorded here and now: the committed one belongs to another machine
+    base = tmp_path / "oracle.json"
+    proc = _nightly_bench(tmp_path, "--update-baseline", "--bench-baseline", str(base),
+                          "--out", str(tmp_path / "record"))
+    assert proc.returncode == 0 and base.is_file(), proc.stdout + proc.stderr
     env = {**os.environ, "DIO_BENCH_SLOW_ORACLE": "0.002"}
-    proc = subprocess.run([sys.executable, "-m", "dio_bench.cli", "nightly", "--only", "bench",
-                           "--out", str(tmp_path / "night")], cwd=ROOT, env=env,
-                          capture_output=True, text=True, timeout=600)
+    proc = _nightly_bench(tmp_path, "--bench-baseline", str(base), "--out",
+                          str(tmp_path / "night"), env=env)
     assert proc.returncode == 1, proc.stdout + proc.stderr
     regressions = [l for l in proc.stdout.splitlines() if "REGRESSION" in l]
     assert regressions and all("PercentageRegressionCheck" in l for l in regressions)
     assert (tmp_path / "night" / "benchmarks.json").is_file()
+
+
+def test_a_baseline_from_another_processor_is_not_compared(tmp_path):
+    data = json.loads(BENCH_BASELINE.read_text())
+    data["machine_info"]["cpu"]["brand_raw"] = "Some Other CPU"
+    base = tmp_path / "oracle.json"
+    base.write_text(json.dumps(data))
+    proc = _nightly_bench(tmp_path, "--bench-baseline", str(base), "--out", str(tmp_path / "n"))
+    assert proc.returncode == 1, proc.stdout + proc.stderr
+    line = next(l for l in proc.stdout.splitlines() if "not compared" in l)
+    assert "recorded on 'Some Other CPU'" in line and f"this machine is {this_cpu()!r}" in line
+    assert not (tmp_path / "n" / "benchmarks.json").exists()  # nothing was timed for nothing
+
+
+@pytest.mark.parametrize("text", ["{not json", '{"benchmarks": []}', "[1, 2]"])
+def test_a_benchmark_baseline_that_is_not_one_is_a_one_line_error(tmp_path, text):
+    base = tmp_path / "oracle.json"
+    base.write_text(text)
+    proc = _nightly_bench(tmp_path, "--bench-baseline", str(base), "--out", str(tmp_path / "n"))
+    err = [line for line in proc.stderr.splitlines() if line.strip()]
+    assert proc.returncode != 0 and len(err) == 1, proc.stderr
+    assert f"{base} is not a pytest-benchmark JSON" in err[0]

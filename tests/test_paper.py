@@ -10,8 +10,9 @@ import pytest
 
 from dio_bench.cli import main
 from dio_bench.harness.plan import PAPER_ALPHAS
-from dio_bench.report.paper import (CLAIMS, LARGE_GRIDS, _learners_markdown, learning_tests,
-                                    paper_format, paper_plan, report, study_tests, verdicts)
+from dio_bench.report.paper import (CLAIMS, LARGE_GRIDS, PAPER_TABLES, _learners_markdown,
+                                    learning_tests, paper_format, paper_plan, report,
+                                    study_tests, verdicts)
 
 
 def rows(seeds: int, failures: dict[float, float], density: float = 0.1, noise: float = 0.0,
@@ -254,12 +255,20 @@ def test_report_without_trials_says_so():
 
 @pytest.mark.slow
 def test_the_paper_command_runs_at_the_smoke_budget(tmp_path, capsys):
-    args = ["paper", "--budget", "smoke", "--export", str(tmp_path / "t.csv"), "--results",
-            str(tmp_path / "r.sqlite"), "--out", str(tmp_path / "paper"), "--no-progress"]
+    # the minimal density's part of the plan: the whole smoke plan (38 trials, the 100×100 room
+    # among them) is most of CI's slow stage, and its other scenarios' report sections are
+    # tested above on rows; `--only` still reports on the whole plan, which this checks too
+    part = sum(s.scenario == "gridworld-minimal" for s in paper_plan("smoke"))
+    args = ["paper", "--budget", "smoke", "--only", "gridworld-minimal", "--export",
+            str(tmp_path / "t.csv"), "--results", str(tmp_path / "r.sqlite"), "--out",
+            str(tmp_path / "paper"), "--no-progress"]
     assert main(args) == 0
     out = capsys.readouterr().out
     assert "trials of the plan done" in out
     text = (tmp_path / "paper" / "REPORT.md").read_text()
-    assert "### Table 1: minimal" in text and "not run yet |" not in text.split("## The paper's claims")[0]
+    table = text.split("### Table 1: minimal")[1].split("###")[0]
+    assert "not run yet |" not in table and table.count(" | 1 |") == len(PAPER_TABLES[0.05])
+    assert "not run yet |" in text.split("### Table 2: intermediate")[1].split("###")[0]
+    assert f"trials of the plan not run yet**: {len(paper_plan('smoke')) - part}" in text
     assert main([*args, "--report-only"]) == 0
     assert (tmp_path / "paper" / "REPORT.md").read_text() == text

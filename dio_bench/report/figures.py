@@ -14,6 +14,7 @@ import pandas as pd  # noqa: E402
 import seaborn as sns  # noqa: E402
 
 from dio_bench.harness.summary import FRACTIONS, TENTHS  # noqa: E402
+from dio_bench.report.stats import mean_band  # noqa: E402
 
 
 def arm_label(method: str, beta: float, tau: float | None = None) -> str:
@@ -57,7 +58,7 @@ def _panels(data: pd.DataFrame, y: str, title: str, path: Path) -> Path | None:
     fig, axes = plt.subplots(1, len(algos), figsize=(7 * len(algos), 4.2), squeeze=False)
     for ax, algo in zip(axes[0], algos):
         sns.lineplot(data=data[data["algo"] == algo], x="frames", y=y, hue="arm",
-                     palette="tab20", errorbar=("ci", 95), n_boot=500, seed=0, ax=ax)
+                     palette="tab20", errorbar=mean_band, ax=ax)
         ax.set_title(f"{title} (mean over seeds, 95% CI)\n{algo}", fontsize=7)
         ax.legend(fontsize=7)
     return _save(fig, path)
@@ -79,7 +80,7 @@ def figures_for(df: pd.DataFrame, out: Path, stem: str) -> list[Path]:
     dep["outcome"] = dep["outcome"].str.replace("deploy_", "")
     if not dep["rate"].dropna().empty:
         g = sns.catplot(data=dep, x="arm", y="rate", hue="outcome", col="algo", kind="bar",
-                        errorbar=("ci", 95), n_boot=500, seed=0, height=4, aspect=1.6,
+                        errorbar=mean_band, height=4, aspect=1.6,
                         sharex=False)
         g.set_xticklabels(rotation=30, ha="right")
         g.figure.suptitle("deployment outcomes per arm (mean over seeds, 95% CI)", y=1.02)

@@ -101,16 +101,33 @@ def pairs(x: dict[int, float], y: dict[int, float]) -> tuple[np.ndarray, np.ndar
             np.array([y[s] for s in seeds], dtype=float))
 
 
+def _mean(v: np.ndarray, axis: int = -1) -> np.ndarray:
+    return np.mean(v, axis=axis)
+
+
+def mean(values) -> Estimate:
+    """Mean of ``values`` (in the order given) with a 95% bootstrap CI."""
+    x = np.asarray(values, dtype=float)
+    if x.size == 0:
+        return NONE
+    point = float(x.mean())
+    if x.size == 1 or np.all(x == x[0]):
+        return Estimate(point, point, point, int(x.size))
+    lo, hi = _bootstrap((x,), _mean)
+    return Estimate(point, lo, hi, int(x.size))
+
+
+def mean_band(values) -> tuple[float, float]:
+    """The 95% bootstrap CI of the mean of ``values`` in any order, as seaborn's ``errorbar``
+    callable takes it: the figures' bands are the tables' intervals, resampled in one
+    vectorised call instead of seaborn's loop of one mean per resample."""
+    est = mean(_clean(values))
+    return est.low, est.high
+
+
 def paired_difference(a: np.ndarray, b: np.ndarray) -> Estimate:
     """Mean of a − b over seed pairs, with a 95% bootstrap CI over the pairs."""
-    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
-    if d.size == 0:
-        return NONE
-    point = float(d.mean())
-    if d.size == 1 or np.all(d == d[0]):
-        return Estimate(point, point, point, int(d.size))
-    lo, hi = _bootstrap((d,), lambda v, axis=-1: np.mean(v, axis=axis))
-    return Estimate(point, lo, hi, int(d.size))
+    return mean(np.asarray(a, dtype=float) - np.asarray(b, dtype=float))
 
 
 def _poi(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
