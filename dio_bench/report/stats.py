@@ -6,7 +6,7 @@ pandas 3, so the same estimators come from scipy:
 - IQM = 25%-trimmed mean, with a 95% BCa bootstrap CI over seeds (percentile where BCa is
   undefined); with one task per cell, rliable's stratified bootstrap is this plain bootstrap;
 - the paired difference of two arms: the mean over seeds of (arm − baseline) at the same seed,
-  with its bootstrap CI over seed pairs;
+  with its bootstrap CI over seed pairs (the same mean and CI draw the figures' bands);
 - the probability of improvement P(X > Y) + P(X = Y)/2 (Mann–Whitney), with a CI from
   resampling seed pairs;
 - p-values from the Wilcoxon signed-rank test on the pairs, Holm-corrected across a table;
