@@ -94,7 +94,7 @@ def test_committed_nightly_leaderboard_regenerates_from_its_export(tmp_path, cap
         assert (tmp_path / name).read_bytes() == (committed / name).read_bytes(), name
 
 
-def _nightly_bench(tmp_path, *args: str, env=None) -> subprocess.CompletedProcess:
+def _nightly_bench(*args: str, env=None) -> subprocess.CompletedProcess:
     return subprocess.run([sys.executable, "-m", "dio_bench.cli", "nightly", "--only", "bench",
                            *args], cwd=ROOT, env=env, capture_output=True, text=True, timeout=600)
 
@@ -103,11 +103,11 @@ def _nightly_bench(tmp_path, *args: str, env=None) -> subprocess.CompletedProces
 def test_a_slowed_oracle_fails_the_benchmark_check(tmp_path):
     # against a baseline recorded here and now: the committed one belongs to another machine
     base = tmp_path / "oracle.json"
-    proc = _nightly_bench(tmp_path, "--update-baseline", "--bench-baseline", str(base),
+    proc = _nightly_bench("--update-baseline", "--bench-baseline", str(base),
                           "--out", str(tmp_path / "record"))
     assert proc.returncode == 0 and base.is_file(), proc.stdout + proc.stderr
     env = {**os.environ, "DIO_BENCH_SLOW_ORACLE": "0.002"}
-    proc = _nightly_bench(tmp_path, "--bench-baseline", str(base), "--out",
+    proc = _nightly_bench("--bench-baseline", str(base), "--out",
                           str(tmp_path / "night"), env=env)
     assert proc.returncode == 1, proc.stdout + proc.stderr
     regressions = [l for l in proc.stdout.splitlines() if "REGRESSION" in l]
@@ -120,7 +120,7 @@ def test_a_baseline_from_another_processor_is_not_compared(tmp_path):
     data["machine_info"]["cpu"]["brand_raw"] = "Some Other CPU"
     base = tmp_path / "oracle.json"
     base.write_text(json.dumps(data))
-    proc = _nightly_bench(tmp_path, "--bench-baseline", str(base), "--out", str(tmp_path / "n"))
+    proc = _nightly_bench("--bench-baseline", str(base), "--out", str(tmp_path / "n"))
     assert proc.returncode == 1, proc.stdout + proc.stderr
     line = next(l for l in proc.stdout.splitlines() if "not compared" in l)
     assert "recorded on 'Some Other CPU'" in line and f"this machine is {this_cpu()!r}" in line
@@ -131,7 +131,7 @@ def test_a_baseline_from_another_processor_is_not_compared(tmp_path):
 def test_a_benchmark_baseline_that_is_not_one_is_a_one_line_error(tmp_path, text):
     base = tmp_path / "oracle.json"
     base.write_text(text)
-    proc = _nightly_bench(tmp_path, "--bench-baseline", str(base), "--out", str(tmp_path / "n"))
+    proc = _nightly_bench("--bench-baseline", str(base), "--out", str(tmp_path / "n"))
     err = [line for line in proc.stderr.splitlines() if line.strip()]
     assert proc.returncode != 0 and len(err) == 1, proc.stderr
     assert f"{base} is not a pytest-benchmark JSON" in err[0]

@@ -258,7 +258,8 @@ def test_the_paper_command_runs_at_the_smoke_budget(tmp_path, capsys):
     # the minimal density's part of the plan: the whole smoke plan (38 trials, the 100×100 room
     # among them) is most of CI's slow stage, and its other scenarios' report sections are
     # tested above on rows; `--only` still reports on the whole plan, which this checks too
-    part = sum(s.scenario == "gridworld-minimal" for s in paper_plan("smoke"))
+    smoke = paper_plan("smoke")
+    part = sum(s.scenario == "gridworld-minimal" for s in smoke)
     args = ["paper", "--budget", "smoke", "--only", "gridworld-minimal", "--export",
             str(tmp_path / "t.csv"), "--results", str(tmp_path / "r.sqlite"), "--out",
             str(tmp_path / "paper"), "--no-progress"]
@@ -269,6 +270,6 @@ def test_the_paper_command_runs_at_the_smoke_budget(tmp_path, capsys):
     table = text.split("### Table 1: minimal")[1].split("###")[0]
     assert "not run yet |" not in table and table.count(" | 1 |") == len(PAPER_TABLES[0.05])
     assert "not run yet |" in text.split("### Table 2: intermediate")[1].split("###")[0]
-    assert f"trials of the plan not run yet**: {len(paper_plan('smoke')) - part}" in text
+    assert f"trials of the plan not run yet**: {len(smoke) - part}" in text
     assert main([*args, "--report-only"]) == 0
     assert (tmp_path / "paper" / "REPORT.md").read_text() == text

@@ -101,10 +101,6 @@ def pairs(x: dict[int, float], y: dict[int, float]) -> tuple[np.ndarray, np.ndar
             np.array([y[s] for s in seeds], dtype=float))
 
 
-def _mean(v: np.ndarray, axis: int = -1) -> np.ndarray:
-    return np.mean(v, axis=axis)
-
-
 def mean(values) -> Estimate:
     """Mean of ``values`` (in the order given) with a 95% bootstrap CI."""
     x = np.asarray(values, dtype=float)
@@ -113,7 +109,7 @@ def mean(values) -> Estimate:
     point = float(x.mean())
     if x.size == 1 or np.all(x == x[0]):
         return Estimate(point, point, point, int(x.size))
-    lo, hi = _bootstrap((x,), _mean)
+    lo, hi = _bootstrap((x,), np.mean)
     return Estimate(point, lo, hi, int(x.size))
 
 
