@@ -1,6 +1,7 @@
 """Benchmarks measure (pytest-benchmark); they never assert a time. Run: pytest benchmarks/
 
-The nightly compares them with ``benchmarks/baseline/oracle.json`` (``dio-bench nightly``).
+The nightly compares them with this processor's JSON in ``benchmarks/baseline/oracle/``
+(``dio-bench nightly``).
 Its test hook: ``DIO_BENCH_SLOW_ORACLE=SECONDS`` adds that much to every oracle query, so that
 one can see the regression check fail on a slowed oracle.
 """

@@ -158,8 +158,10 @@ def _parser() -> argparse.ArgumentParser:
     ni.add_argument("--out", default="nightly", help="a new or empty directory (default nightly)")
     ni.add_argument("--baseline", default="leaderboards/nightly",
                     help="the committed nightly leaderboard (default leaderboards/nightly)")
-    ni.add_argument("--bench-baseline", default="benchmarks/baseline/oracle.json",
-                    help="the committed oracle benchmarks (pytest-benchmark JSON)")
+    ni.add_argument("--bench-baseline", default="benchmarks/baseline/oracle",
+                    help="the committed oracle benchmarks: a directory of pytest-benchmark "
+                    "JSONs, one per processor, or one such JSON (default "
+                    "benchmarks/baseline/oracle)")
     ni.add_argument("--only", choices=["runs", "bench"], default=None,
                     help="only the scenario runs, or only the oracle benchmarks")
     ni.add_argument("--update-baseline", action="store_true",

@@ -2,8 +2,9 @@
 checks against what is committed.
 
 - **Speed**: the oracle benchmarks (``benchmarks/test_oracle_speed.py``) through
-  pytest-benchmark's ``--benchmark-compare-fail`` against ``benchmarks/baseline/oracle.json``,
-  when that baseline was recorded on this machine's processor (another's is not compared).
+  pytest-benchmark's ``--benchmark-compare-fail`` against the baseline in
+  ``benchmarks/baseline/oracle/`` that was recorded on this machine's processor (one JSON per
+  processor: another processor's medians are not compared).
 - **Results**: each arm's mean deployment success and training failure rate against the
   committed nightly leaderboard's export (``leaderboards/nightly/trials.csv``), within
   :data:`TOLERANCE`.
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 import time
@@ -29,7 +31,9 @@ from dio_bench.errors import DioError
 from dio_bench.scenarios import Scenario, families
 
 BASELINE = Path("leaderboards/nightly")
-BENCH_BASELINE = Path("benchmarks/baseline/oracle.json")
+BENCH_BASELINE = Path("benchmarks/baseline/oracle")
+#: a baseline larger than this is no pytest-benchmark JSON of ours (theirs hold no raw rounds)
+BENCH_BASELINE_MAX_BYTES = 16 << 20
 BENCHMARKS = "benchmarks/test_oracle_speed.py"
 #: the oracle benchmarks of the speed check (the reference engine and the soak are too slow)
 BENCH_SELECT = "compiled_query or compiled_batch64"
@@ -117,6 +121,9 @@ def baseline_cpu(path: Path) -> str:
     """The processor a pytest-benchmark JSON was recorded on; a file that is not one is a
     one-line error naming it."""
     try:
+        if path.stat().st_size > BENCH_BASELINE_MAX_BYTES:
+            raise DioError(f"nightly: {path} is not a pytest-benchmark JSON of ours (over "
+                           f"{BENCH_BASELINE_MAX_BYTES >> 20} MiB)")
         data = json.loads(path.read_text())
         return str(data["machine_info"]["cpu"].get("brand_raw", "unknown"))
     except (OSError, UnicodeDecodeError, ValueError, KeyError, TypeError, AttributeError) as err:
@@ -124,8 +131,31 @@ def baseline_cpu(path: Path) -> str:
                        f"({type(err).__name__})") from None
 
 
+def baselines(path: Path) -> dict[Path, str]:
+    """The benchmark baselines at ``path`` (one JSON, or a directory of them: one per
+    processor), each with the processor it was recorded on."""
+    files = [path] if path.is_file() else sorted(path.glob("*.json")) if path.is_dir() else []
+    return {f: baseline_cpu(f) for f in files}
+
+
+def baseline_for(path: Path, cpu: str) -> Path | None:
+    """The baseline at ``path`` recorded on processor ``cpu``; None when there is none."""
+    return next((f for f, recorded in baselines(path).items() if recorded == cpu), None)
+
+
+def baseline_target(path: Path, cpu: str) -> Path:
+    """Where ``--update-baseline`` records processor ``cpu``'s benchmarks: ``path`` itself when
+    it names a JSON file, else that processor's file in the directory ``path`` (the one already
+    recorded on it, or a new one named after it)."""
+    if path.suffix == ".json":
+        return path
+    slug = re.sub(r"[^a-z0-9]+", "-", cpu.lower()).strip("-") or "unknown"
+    return baseline_for(path, cpu) or path / f"{slug}.json"
+
+
 def run_benchmarks(out: Path, baseline: Path, *, update: bool) -> Outcome:
-    """The oracle benchmarks, compared with (or, ``update``: recorded as) the baseline."""
+    """The oracle benchmarks, compared with (or, ``update``: recorded as) this processor's
+    baseline at ``baseline`` (a pytest-benchmark JSON, or a directory of them)."""
     from dio_bench import export as export_mod
 
     result = Outcome()
@@ -136,19 +166,26 @@ def run_benchmarks(out: Path, baseline: Path, *, update: bool) -> Outcome:
     cmd = [sys.executable, "-m", "pytest", BENCHMARKS, "-k", BENCH_SELECT, "-q", "-p",
            "no:cacheprovider", "--benchmark-only", f"--benchmark-json={json_out}",
            "-o", "addopts=--import-mode=importlib"]
-    if not update:
-        if not baseline.is_file():
+    ours = this_cpu()
+    if update:
+        baseline = baseline_target(baseline, ours)
+    else:
+        recorded = baselines(baseline)
+        if not recorded:
             raise DioError(f"nightly: no benchmark baseline at {baseline} (record one with "
-                           "dio-bench nightly --update-baseline)")
-        theirs, ours = baseline_cpu(baseline), this_cpu()
-        if theirs != ours:
+                           "dio-bench nightly --only bench --update-baseline)")
+        mine = baseline_for(baseline, ours)
+        if mine is None:
             # another processor's medians say nothing about this code's speed: measured here,
-            # the committed Xeon baseline reads as a 2-4x "regression" on an AMD EPYC
+            # the Xeon's baseline reads as a 2-4x "regression" on an AMD EPYC
+            theirs = ", ".join(sorted({repr(cpu) for cpu in recorded.values()}))
             result.problems.append(
-                f"oracle benchmarks not compared: {baseline} was recorded on {theirs!r}, this "
-                f"machine is {ours!r} (a speed baseline belongs to its machine: record this "
-                "one's with dio-bench nightly --only bench --update-baseline)")
+                f"oracle benchmarks not compared: {baseline} holds no baseline recorded on this "
+                f"machine's processor, {ours!r} (only {theirs}; a speed baseline belongs to its "
+                "machine: record this one's with dio-bench nightly --only bench "
+                "--update-baseline)")
             return result
+        baseline = mine
         cmd += [f"--benchmark-compare={baseline}", f"--benchmark-compare-fail={BENCH_FAIL}"]
     # the benchmarks get a pytest of their own: pytest-benchmark disables itself (and then
     # refuses --benchmark-only) in a process that inherits an xdist worker's environment
@@ -166,7 +203,7 @@ def run_benchmarks(out: Path, baseline: Path, *, update: bool) -> Outcome:
             bench["stats"].pop("data", None)
         baseline.parent.mkdir(parents=True, exist_ok=True)
         export_mod.atomic_write(baseline, json.dumps(data, indent=1) + "\n")
-        result.notes.append(f"benchmark baseline recorded: {baseline}")
+        result.notes.append(f"benchmark baseline recorded for {ours!r}: {baseline}")
     else:
         result.notes.append(f"oracle benchmarks within {BENCH_FAIL} of {baseline}")
     return result

@@ -13,10 +13,12 @@ import pytest
 
 from dio_bench import export
 from dio_bench.cli import main
-from dio_bench.nightly import TOLERANCE, compare_results, representatives, this_cpu
+from dio_bench.errors import DioError
+from dio_bench.nightly import (TOLERANCE, baseline_for, baseline_target, baselines,
+                               compare_results, representatives, this_cpu)
 
 ROOT = Path(__file__).resolve().parent.parent
-BENCH_BASELINE = ROOT / "benchmarks" / "baseline" / "oracle.json"
+BENCH_BASELINES = ROOT / "benchmarks" / "baseline" / "oracle"
 
 
 @pytest.fixture(scope="module")
@@ -101,11 +103,16 @@ def _nightly_bench(*args: str, env=None) -> subprocess.CompletedProcess:
 
 @pytest.mark.slow
 def test_a_slowed_oracle_fails_the_benchmark_check(tmp_path):
-    # against a baseline recorded here and now: the committed one belongs to another machine
-    base = tmp_path / "oracle.json"
+    # against a baseline recorded here and now, into a directory beside another processor's
+    base = tmp_path / "oracle"
+    base.mkdir()
+    _write_baseline(base / "other.json", "Some Other CPU")
     proc = _nightly_bench("--update-baseline", "--bench-baseline", str(base),
                           "--out", str(tmp_path / "record"))
-    assert proc.returncode == 0 and base.is_file(), proc.stdout + proc.stderr
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    assert baselines(base)[base / "other.json"] == "Some Other CPU"  # left as it was
+    mine = baseline_for(base, this_cpu())
+    assert mine is not None and mine.parent == base
     env = {**os.environ, "DIO_BENCH_SLOW_ORACLE": "0.002"}
     proc = _nightly_bench("--bench-baseline", str(base), "--out",
                           str(tmp_path / "night"), env=env)
@@ -115,15 +122,45 @@ def test_a_slowed_oracle_fails_the_benchmark_check(tmp_path):
     assert (tmp_path / "night" / "benchmarks.json").is_file()
 
 
+def _write_baseline(path: Path, cpu: str) -> Path:
+    """A committed baseline, relabelled as recorded on ``cpu``."""
+    data = json.loads(next(iter(sorted(BENCH_BASELINES.glob("*.json")))).read_text())
+    data["machine_info"]["cpu"]["brand_raw"] = cpu
+    path.write_text(json.dumps(data))
+    return path
+
+
+def test_committed_benchmark_baselines_are_one_per_processor():
+    recorded = baselines(BENCH_BASELINES)
+    assert recorded, "no committed oracle benchmark baseline"
+    assert len(set(recorded.values())) == len(recorded), recorded
+    for path, cpu in recorded.items():  # each file is where --update-baseline would put it
+        assert baseline_target(BENCH_BASELINES, cpu) == path
+
+
+def test_the_baseline_compared_is_this_processors(tmp_path):
+    _write_baseline(tmp_path / "a.json", "CPU A")
+    _write_baseline(tmp_path / "b.json", "CPU B")
+    assert baseline_for(tmp_path, "CPU B") == tmp_path / "b.json"
+    assert baseline_for(tmp_path, "CPU C") is None
+    assert baseline_for(tmp_path / "a.json", "CPU A") == tmp_path / "a.json"  # one file
+    assert baseline_for(tmp_path / "none", "CPU A") is None
+    # recording replaces this processor's file, or adds one named after it; a file path is kept
+    assert baseline_target(tmp_path, "CPU A") == tmp_path / "a.json"
+    assert baseline_target(tmp_path, "AMD EPYC 7B13 64-Core Processor") == (
+        tmp_path / "amd-epyc-7b13-64-core-processor.json")
+    assert baseline_target(tmp_path / "x.json", "CPU A") == tmp_path / "x.json"
+
+
 def test_a_baseline_from_another_processor_is_not_compared(tmp_path):
-    data = json.loads(BENCH_BASELINE.read_text())
-    data["machine_info"]["cpu"]["brand_raw"] = "Some Other CPU"
-    base = tmp_path / "oracle.json"
-    base.write_text(json.dumps(data))
+    base = tmp_path / "oracle"
+    base.mkdir()
+    _write_baseline(base / "other.json", "Some Other CPU")
     proc = _nightly_bench("--bench-baseline", str(base), "--out", str(tmp_path / "n"))
     assert proc.returncode == 1, proc.stdout + proc.stderr
     line = next(l for l in proc.stdout.splitlines() if "not compared" in l)
-    assert "recorded on 'Some Other CPU'" in line and f"this machine is {this_cpu()!r}" in line
+    assert f"recorded on this machine's processor, {this_cpu()!r}" in line
+    assert "only 'Some Other CPU'" in line
     assert not (tmp_path / "n" / "benchmarks.json").exists()  # nothing was timed for nothing
 
 
@@ -135,3 +172,14 @@ def test_a_benchmark_baseline_that_is_not_one_is_a_one_line_error(tmp_path, text
     err = [line for line in proc.stderr.splitlines() if line.strip()]
     assert proc.returncode != 0 and len(err) == 1, proc.stderr
     assert f"{base} is not a pytest-benchmark JSON" in err[0]
+
+
+def test_a_bad_file_among_the_baselines_is_named(tmp_path, monkeypatch):
+    _write_baseline(tmp_path / "a.json", "CPU A")
+    (tmp_path / "b.json").write_text("{not json")
+    with pytest.raises(DioError, match=r"b\.json is not a pytest-benchmark JSON"):
+        baselines(tmp_path)
+    monkeypatch.setattr("dio_bench.nightly.BENCH_BASELINE_MAX_BYTES", 100)
+    (tmp_path / "b.json").unlink()
+    with pytest.raises(DioError, match=r"a\.json is not a pytest-benchmark JSON of ours \(over"):
+        baselines(tmp_path)
