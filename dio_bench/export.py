@@ -20,6 +20,7 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
+import numpy as np
 import pandas as pd
 
 from dio_bench.errors import DioError
@@ -81,11 +82,30 @@ def _ordered(df: pd.DataFrame) -> pd.DataFrame:
     return df.sort_values(keys, kind="mergesort").reset_index(drop=True)
 
 
+def _is_number(value: Any) -> bool:
+    return isinstance(value, (int, float, np.number)) and not isinstance(value, (bool, np.bool_))
+
+
+def _numbers(col: pd.Series) -> pd.Series:
+    """A column of numbers and gaps as a float column, however its rows were gathered.
+
+    A merge concatenates rows read from the file with new ones; where the new ones hold a gap
+    (``converged_at`` of a run that never converged) pandas makes the column ``object``, whose
+    floats print as ``300000.0`` where a float column prints ``300000``: the same rows would
+    give other bytes.
+    """
+    if col.dtype != object or col.name in TEXT:
+        return col
+    values = col.dropna()
+    return col.astype(float) if len(values) and all(map(_is_number, values)) else col
+
+
 def to_text(rows: Iterable[dict[str, Any]] | pd.DataFrame) -> str:
     """CSV text of export rows, in a stable order (the same rows give the same bytes)."""
     df = rows if isinstance(rows, pd.DataFrame) else pd.DataFrame(list(rows))
     if df.empty:
         return ",".join(COLUMNS) + "\n"
+    df = df.apply(_numbers)
     return _ordered(df).to_csv(index=False, float_format="%.6g", lineterminator="\n")
 
 

@@ -177,7 +177,7 @@ def run_benchmarks(out: Path, baseline: Path, *, update: bool) -> Outcome:
         mine = baseline_for(baseline, ours)
         if mine is None:
             # another processor's medians say nothing about this code's speed: measured here,
-            # the Xeon's baseline reads as a 2-4x "regression" on an AMD EPYC
+            # the Xeon's baseline reads as a 3-4x "regression" on an AMD EPYC
             theirs = ", ".join(sorted({repr(cpu) for cpu in recorded.values()}))
             result.problems.append(
                 f"oracle benchmarks not compared: {baseline} holds no baseline recorded on this "

@@ -30,6 +30,18 @@ def test_same_rows_same_bytes_in_any_order():
     assert list(df["seed"]) == [0, 1, 2, 3, 4] and ex.to_text(df) == ex.to_text(rows)
 
 
+def test_same_rows_same_bytes_however_merged(tmp_path):
+    # a run that never converged has no converged_at: merged alone (as a sweep merges each
+    # trial), its all-gap column once made the file's column object, printed as "300000.0"
+    rows = [row(0, converged_at=300000), row(1, converged_at=None), row(2, converged_at=None)]
+    path = tmp_path / "t.csv"
+    ex.merge(path, rows[:2])
+    ex.merge(path, rows[2:])
+    assert path.read_text() == ex.to_text(rows)
+    assert [line.split(",")[ex.COLUMNS.index("converged_at")]
+            for line in path.read_text().splitlines()[1:]] == ["300000", "", ""]
+
+
 def test_cpu_kernels_are_kept_and_older_rows_read_as_not_recorded():
     from dio_bench.report.publish import provenance
 

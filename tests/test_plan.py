@@ -128,3 +128,29 @@ def test_an_installed_copy_names_the_commit_its_installer_declared(monkeypatch):
     assert executors.code_version() is None
     monkeypatch.setenv("DIO_BENCH_COMMIT", "abc123def456")
     assert executors.code_version() == "abc123def456"
+
+
+def test_the_code_is_dirty_when_code_changes_not_when_a_run_writes_its_tables(tmp_path):
+    import subprocess as sp
+
+    from dio_bench.harness import executors
+
+    def git(*args):
+        sp.run(["git", "-c", "user.email=t@t", "-c", "user.name=t", *args], cwd=tmp_path,
+               check=True, capture_output=True)
+
+    pkg = tmp_path / "dio_bench" / "harness"
+    pkg.mkdir(parents=True)
+    (pkg / "executors.py").write_text("code\n")
+    (tmp_path / "leaderboards").mkdir()
+    (tmp_path / "leaderboards" / "page.md").write_text("table\n")
+    git("init", "-q")
+    git("add", ".")
+    git("commit", "-q", "-m", "c")
+    clean = executors.code_version(pkg)
+    assert clean and not clean.endswith("-dirty")
+    (tmp_path / "leaderboards" / "page.md").write_text("another table\n")  # what `run` writes
+    (tmp_path / "notes.txt").write_text("untracked\n")
+    assert executors.code_version(pkg) == clean
+    (pkg / "executors.py").write_text("other code\n")
+    assert executors.code_version(pkg) == f"{clean}-dirty"

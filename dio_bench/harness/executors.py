@@ -26,20 +26,30 @@ from dio_bench.store import Store
 EXECUTORS = ("local", "ray")
 
 
-def code_version() -> str | None:
+#: what dio-bench itself writes into a checkout (a run's tables, the paper's report): editing
+#: them changes no result, so they do not make the code ``-dirty``
+OUTPUTS = ("leaderboards", "paper")
+
+
+def code_version(where: Path | None = None) -> str | None:
     """The commit of the code that runs, ``-dirty`` when it has uncommitted changes (taken
-    once by the driver, when a sweep starts: its workers run the code imported then). For an
-    installed copy (a wheel in site-packages is no checkout, even inside one) it is what the
-    installer declared in ``$DIO_BENCH_COMMIT`` (``.ci/nightly`` sets it), else None."""
-    here = Path(__file__).resolve().parent
+    once by the driver, when a sweep starts: its workers run the code imported then). Changes
+    under :data:`OUTPUTS` do not count: ``dio-bench run`` writes its leaderboard there, and the
+    next run of the same code would otherwise read as dirty. For an installed copy (a wheel in
+    site-packages is no checkout, even inside one) it is what the installer declared in
+    ``$DIO_BENCH_COMMIT`` (``.ci/nightly`` sets it), else None."""
+    here = where or Path(__file__).resolve().parent
+    git = lambda *args: subprocess.run(["git", *args], capture_output=True, text=True,  # noqa: E731
+                                       cwd=here, timeout=5)
     try:
-        tracked = subprocess.run(["git", "ls-files", "--error-unmatch", "executors.py"],
-                                 capture_output=True, cwd=here, timeout=5).returncode == 0
-        if not tracked:
+        if git("ls-files", "--error-unmatch", "executors.py").returncode != 0:
             return os.environ.get("DIO_BENCH_COMMIT") or None
-        out = subprocess.run(["git", "describe", "--always", "--dirty", "--abbrev=12"],
-                             capture_output=True, text=True, timeout=5, cwd=here)
-        return out.stdout.strip() or None
+        commit = git("describe", "--always", "--abbrev=12").stdout.strip()
+        changed = git("status", "--porcelain", "--untracked-files=no", "--", ":(top)",
+                      *[f":(top,exclude){d}" for d in OUTPUTS])
+        if not commit or changed.returncode != 0:
+            return commit or None
+        return f"{commit}-dirty" if changed.stdout.strip() else commit
     except (OSError, subprocess.SubprocessError):
         return None
 
