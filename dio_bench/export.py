@@ -20,7 +20,6 @@ from contextlib import contextmanager
 from pathlib import Path
 from typing import Any, Iterable, Iterator
 
-import numpy as np
 import pandas as pd
 
 from dio_bench.errors import DioError
@@ -82,10 +81,6 @@ def _ordered(df: pd.DataFrame) -> pd.DataFrame:
     return df.sort_values(keys, kind="mergesort").reset_index(drop=True)
 
 
-def _is_number(value: Any) -> bool:
-    return isinstance(value, (int, float, np.number)) and not isinstance(value, (bool, np.bool_))
-
-
 def _numbers(col: pd.Series) -> pd.Series:
     """A column of numbers and gaps as a float column, however its rows were gathered.
 
@@ -96,8 +91,8 @@ def _numbers(col: pd.Series) -> pd.Series:
     """
     if col.dtype != object or col.name in TEXT:
         return col
-    values = col.dropna()
-    return col.astype(float) if len(values) and all(map(_is_number, values)) else col
+    kind = pd.api.types.infer_dtype(col, skipna=True)
+    return col.astype(float) if kind in ("integer", "floating", "mixed-integer-float") else col
 
 
 def to_text(rows: Iterable[dict[str, Any]] | pd.DataFrame) -> str:

@@ -170,12 +170,12 @@ def run_benchmarks(out: Path, baseline: Path, *, update: bool) -> Outcome:
     if update:
         baseline = baseline_target(baseline, ours)
     else:
-        recorded = baselines(baseline)
-        if not recorded:
-            raise DioError(f"nightly: no benchmark baseline at {baseline} (record one with "
-                           "dio-bench nightly --only bench --update-baseline)")
         mine = baseline_for(baseline, ours)
         if mine is None:
+            recorded = baselines(baseline)
+            if not recorded:
+                raise DioError(f"nightly: no benchmark baseline at {baseline} (record one with "
+                               "dio-bench nightly --only bench --update-baseline)")
             # another processor's medians say nothing about this code's speed: measured here,
             # the Xeon's baseline reads as a 3-4x "regression" on an AMD EPYC
             theirs = ", ".join(sorted({repr(cpu) for cpu in recorded.values()}))

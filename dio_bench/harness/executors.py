@@ -45,11 +45,11 @@ def code_version(where: Path | None = None) -> str | None:
         if git("ls-files", "--error-unmatch", "executors.py").returncode != 0:
             return os.environ.get("DIO_BENCH_COMMIT") or None
         commit = git("describe", "--always", "--abbrev=12").stdout.strip()
+        if not commit:
+            return None
         changed = git("status", "--porcelain", "--untracked-files=no", "--", ":(top)",
                       *[f":(top,exclude){d}" for d in OUTPUTS])
-        if not commit or changed.returncode != 0:
-            return commit or None
-        return f"{commit}-dirty" if changed.stdout.strip() else commit
+        return f"{commit}-dirty" if changed.returncode == 0 and changed.stdout.strip() else commit
     except (OSError, subprocess.SubprocessError):
         return None
 
