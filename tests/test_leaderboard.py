@@ -69,3 +69,32 @@ def test_provenance_counts_seeds_per_arm_and_scenario():
     p = provenance(both)
     # `none` on two rooms is two arms (8 and 3 seeds), not one arm of 11
     assert p["seeds"] == "8 (0–7); per arm 3–8" and p["arms"] == "6"
+
+
+def test_a_page_says_how_much_of_its_full_leaderboard_it_holds():
+    from dio_bench.harness.plan import plan
+    from dio_bench.report.publish import LEADERBOARD_METHODS, page
+
+    rng = np.random.default_rng(1)
+    specs = plan("gridworld-intermediate", budget="full", methods=LEADERBOARD_METHODS)
+    full = export.frame([{
+        "trial_id": s.trial_id, "name": s.scenario, "scenario": s.scenario, "method": s.method,
+        "algo": s.algo, "alpha": s.alpha, "beta": s.beta, "seed": s.seed, "budget": s.budget,
+        "frames": s.frames, "frames_trained": s.frames, "deploy_episodes": s.deploy_episodes,
+        "rules": s.rules or "", "hyperparams": "{}", "started": "t0", "finished": "t1",
+        # dio at beta 10 fails clearly less, so the page has a decided finding to head
+        "train_failure": int(rng.normal(500 if s.method == "dio" and s.beta == 10 else 1000,
+                                        30)),
+        "deploy_success": 0.8, "convergence": "converged"} for s in specs])
+    command = ("`dio-bench run gridworld-intermediate --budget full --methods dio penalty "
+               "placebo`")
+    text, _ = page("t", full)
+    assert f"- **full leaderboard**: 200 of the 200 trials of {command} (complete)" in text
+    assert "### What the comparisons decide (Holm p < 0.05)" in text
+    text, _ = page("t", full[full["seed"] < 12])
+    assert (f"- **full leaderboard**: 120 of the 200 trials of {command}: an interim look, "
+            "whose decided comparisons may not hold once the rest are run") in text
+    assert "### What the comparisons decide so far (interim) (Holm p < 0.05)" in text
+    # another budget's page (the nightly's) is not a full leaderboard, complete or not
+    text, _ = page("t", full.assign(budget="nightly"))
+    assert "full leaderboard" not in text and "interim" not in text

@@ -10,6 +10,7 @@ from pathlib import Path
 import pandas as pd
 
 from dio_bench.export import atomic_write
+from dio_bench.harness.estimate import Line
 from dio_bench.report.leaderboard import (METRICS, SECTION, best_arms_markdown, cells_markdown,
                                           comparisons_markdown, extra_metrics, findings,
                                           section)
@@ -84,10 +85,48 @@ LEGEND = ("Cells: interquartile mean over seeds [95% bootstrap CI] n=seeds. Trai
           "[95% CI], p = Wilcoxon signed-rank, Holm-corrected across the section.")
 
 
+def full_leaderboard(name: str, df: pd.DataFrame) -> list[Line]:
+    """The plan lines of registered scenario ``name``'s full leaderboard (`none` and
+    :data:`LEADERBOARD_METHODS` at the full budget's weights and seeds), priced from the
+    finished trials in ``df``. Raises :class:`~dio_bench.errors.DioError` where the scenario
+    cannot plan it (e.g. a plugin scenario with no placebo pack)."""
+    from dio_bench.harness.estimate import estimate
+    from dio_bench.harness.plan import plan
+
+    return estimate(plan(name, budget="full", methods=LEADERBOARD_METHODS), df)
+
+
+def completeness(df: pd.DataFrame) -> tuple[int, int] | None:
+    """How many of its scenario's full-leaderboard trials a page's rows hold, and how many
+    the plan has; None where that is not the page's question (another budget, or a setting
+    that is not a registered scenario). A page short of its plan is an interim look: a
+    comparison it decides may not hold once the rest are run (gridworld-dense's placebo at
+    β = 1 did not)."""
+    from dio_bench.errors import DioError
+
+    name = str(df["name"].iloc[0])
+    if set(df["budget"]) != {"full"} or df["name"].nunique() != 1 or name not in registry():
+        return None
+    try:
+        lines = full_leaderboard(name, df)
+    except DioError:
+        return None
+    return sum(ln.done for ln in lines), sum(ln.planned for ln in lines)
+
+
 def page(title: str, df: pd.DataFrame) -> tuple[str, pd.DataFrame]:
     """The Markdown page of one scenario and budget, and its cells as a flat table."""
     parts = [f"# {title}", "", HEADER, ""]
     parts += [f"- **{k}**: {v}" for k, v in provenance(df).items()]
+    full = completeness(df)
+    interim = full is not None and full[0] < full[1]
+    if full is not None:
+        done, planned = full
+        command = (f"`dio-bench run {df['name'].iloc[0]} --budget full --methods "
+                   f"{' '.join(LEADERBOARD_METHODS)}`")
+        parts.append(f"- **full leaderboard**: {done} of the {planned} trials of {command}"
+                     + (": an interim look, whose decided comparisons may not hold once the "
+                        "rest are run" if interim else " (complete)"))
     parts += ["", LEGEND, ""]
     flat = []
     for key, g in df.groupby(SECTION, sort=True):
@@ -107,7 +146,8 @@ def page(title: str, df: pd.DataFrame) -> tuple[str, pd.DataFrame]:
         parts += ["### Against `none` and `penalty`", "", comparisons_markdown(comps), ""]
         found = findings(comps)
         if found:
-            parts += ["### What the comparisons decide (Holm p < 0.05)", ""]
+            parts += [f"### What the comparisons decide{' so far (interim)' if interim else ''}"
+                      " (Holm p < 0.05)", ""]
             parts += [f"- {f}" for f in found] + [""]
         for _, r in cells.iterrows():
             rec = {"name": name, "algo": algo, "hyperparams": hp, "budget": budget,
@@ -127,8 +167,7 @@ def coverage(df: pd.DataFrame) -> list[str]:
     pending, and the time left, priced from the wall times of the finished trials in ``df``
     (the scenarios that cannot finish in a sitting, with the budget they would need)."""
     from dio_bench.errors import DioError
-    from dio_bench.harness.estimate import estimate, hours, total
-    from dio_bench.harness.plan import plan
+    from dio_bench.harness.estimate import hours, total
 
     methods = " ".join(LEADERBOARD_METHODS)
     out = ["## The full budget: done and left", "",
@@ -141,7 +180,7 @@ def coverage(df: pd.DataFrame) -> list[str]:
     left = []
     for name in sorted(registry()):
         try:
-            lines = estimate(plan(name, budget="full", methods=LEADERBOARD_METHODS), df)
+            lines = full_leaderboard(name, df)
         except DioError as err:  # e.g. a plugin scenario with no placebo pack
             out.append(f"| {name} | cannot be planned: {err} | | | | |")
             continue
