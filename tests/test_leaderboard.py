@@ -8,13 +8,13 @@ from dio_bench import export
 from dio_bench.report.leaderboard import best_arms_markdown, findings, section
 
 
-def rows():
+def rows(seeds: int = 8):
     rng = np.random.default_rng(0)
     out = []
     # none: ~1000 failures; dio at beta 1: ~900; dio at beta 10: ~500 (clearly fewer)
     for method, alpha, beta, mean in (("none", 0.0, 0.0, 1000), ("dio", 64.0, 1.0, 900),
                                       ("dio", 640.0, 10.0, 500)):
-        for seed in range(8):
+        for seed in range(seeds):
             f = int(mean + rng.normal(0, 30))
             out.append({"trial_id": f"{method}{alpha}-{seed}", "name": "g", "scenario": "g",
                         "method": method, "algo": "ppo", "alpha": alpha, "beta": beta,
@@ -98,3 +98,27 @@ def test_a_page_says_how_much_of_its_full_leaderboard_it_holds():
     # another budget's page (the nightly's) is not a full leaderboard, complete or not
     text, _ = page("t", full.assign(budget="nightly"))
     assert "full leaderboard" not in text and "interim" not in text
+
+
+def test_an_arm_with_too_few_pairs_is_undecidable_not_unseparated():
+    df = rows(12)
+    # a penalty arm with 5 seeds beside dio's 12: the section can decide, that arm cannot,
+    # even though its crashes are lower on every seed
+    five = df[(df["method"] == "dio") & (df["beta"] == 10.0) & (df["seed"] < 5)]
+    penalty = five.assign(method="penalty", trial_id=lambda d: "p" + d["trial_id"])
+    said = findings(section(export.frame([*df.to_dict("records"),
+                                          *penalty.to_dict("records")]))[1])
+    assert ("`penalty` (p.pl): train failures @100% against `none` cannot be decided (with 5 "
+            "paired seeds no signed-rank p falls below 0.0625).") in said
+    assert not any(s.startswith("`penalty` (p.pl): no β separates") for s in said)
+    assert "`dio` (p.pl) at β = 10: train failures @100% fewer than `none`" in " ".join(said)
+    # the same arm at a weight with 12 pairs and one with 5: the sentence tells them apart
+    dio5 = df[(df["beta"] != 10.0) | (df["seed"] < 5)]
+    said = findings(section(dio5)[1])
+    assert ("`dio` (p.pl): no β separates deploy success from `none` (smallest Holm p = 1.000, "
+            "at β = 1; at β = 10 it cannot be decided: with 5 paired seeds no signed-rank p "
+            "falls below 0.0625).") in said
+    # a section that cannot decide anything says so once, not once per arm
+    said = findings(section(rows(5))[1])
+    assert said == ["Nothing in this section can be decided: with 5 paired seeds and 4 tests "
+                    "no Holm-corrected signed-rank p falls below 0.25."]

@@ -209,8 +209,8 @@ def findings(comps: pd.DataFrame) -> list[str]:
     tested = comps[comps["p"].notna()]
     if not tested.empty:
         why = stats.undecidable(max(d.n for d in tested["diff"]), tests=len(tested))
-        if why:
-            out.append(f"Nothing in this section can be decided: {why}.")
+        if why:  # then every arm's sentence would say the same
+            return [f"Nothing in this section can be decided: {why}."]
     comps = comps.assign(arm=[_arm(c) for _, c in comps.iterrows()])
     for (method, rules), g in comps[comps["baseline"] == "none"].groupby(["arm", "rules"]):
         for metric, better_word, worse_word in (("train_failure", "fewer", "more"),
@@ -224,10 +224,21 @@ def findings(comps: pd.DataFrame) -> list[str]:
                 out.append(f"`{method}` ({rules}): {title} not tested against `none` "
                            f"(fewer than 2 paired seeds).")
                 continue
+            # a weight with too few pairs for any p below ALPHA is undecided, not unseparated
+            tested = rows[rows["p"].notna()]
+            few = tested[[bool(stats.undecidable(d.n)) for d in tested["diff"]]]
+            why = stats.undecidable(max(d.n for d in few["diff"])) if len(few) else ""
+            if len(few) == len(tested):
+                out.append(f"`{method}` ({rules}): {title} against `none` cannot be decided "
+                           f"({why}).")
+                continue
             if sig.empty:
                 best = rows.loc[rows["p_holm"].fillna(1).idxmin()]
+                betas = ", ".join(f"{b:g}" for b in few["beta"])
                 out.append(f"`{method}` ({rules}): no β separates {title} from `none` "
-                           f"(smallest Holm p = {_p(best['p_holm'])}, at β = {best['beta']:g}).")
+                           f"(smallest Holm p = {_p(best['p_holm'])}, at β = {best['beta']:g}"
+                           + (f"; at β = {betas} it cannot be decided: {why}" if why else "")
+                           + ").")
                 continue
             for _, r in sig.iterrows():
                 d: Estimate = r["diff"]
