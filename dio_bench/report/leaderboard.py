@@ -225,10 +225,10 @@ def findings(comps: pd.DataFrame) -> list[str]:
                            f"(fewer than 2 paired seeds).")
                 continue
             # a weight with too few pairs for any p below ALPHA is undecided, not unseparated
-            tested = rows[rows["p"].notna()]
-            few = tested[[bool(stats.undecidable(d.n)) for d in tested["diff"]]]
+            weights = rows[rows["p"].notna()]
+            few = weights[[bool(stats.undecidable(d.n)) for d in weights["diff"]]]
             why = stats.undecidable(max(d.n for d in few["diff"])) if len(few) else ""
-            if len(few) == len(tested):
+            if len(few) == len(weights):
                 out.append(f"`{method}` ({rules}): {title} against `none` cannot be decided "
                            f"({why}).")
                 continue

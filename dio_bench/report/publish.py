@@ -10,7 +10,7 @@ from pathlib import Path
 import pandas as pd
 
 from dio_bench.export import atomic_write
-from dio_bench.harness.estimate import Line
+from dio_bench.harness.estimate import Line, estimate, hours, total
 from dio_bench.report.leaderboard import (METRICS, SECTION, best_arms_markdown, cells_markdown,
                                           comparisons_markdown, extra_metrics, findings,
                                           section)
@@ -90,10 +90,14 @@ def full_leaderboard(name: str, df: pd.DataFrame) -> list[Line]:
     :data:`LEADERBOARD_METHODS` at the full budget's weights and seeds), priced from the
     finished trials in ``df``. Raises :class:`~dio_bench.errors.DioError` where the scenario
     cannot plan it (e.g. a plugin scenario with no placebo pack)."""
-    from dio_bench.harness.estimate import estimate
     from dio_bench.harness.plan import plan
 
     return estimate(plan(name, budget="full", methods=LEADERBOARD_METHODS), df)
+
+
+def leaderboard_command(name: str) -> str:
+    """The command that runs (and resumes) scenario ``name``'s full leaderboard."""
+    return f"`dio-bench run {name} --budget full --methods {' '.join(LEADERBOARD_METHODS)}`"
 
 
 def completeness(df: pd.DataFrame) -> tuple[int, int] | None:
@@ -122,9 +126,8 @@ def page(title: str, df: pd.DataFrame) -> tuple[str, pd.DataFrame]:
     interim = full is not None and full[0] < full[1]
     if full is not None:
         done, planned = full
-        command = (f"`dio-bench run {df['name'].iloc[0]} --budget full --methods "
-                   f"{' '.join(LEADERBOARD_METHODS)}`")
-        parts.append(f"- **full leaderboard**: {done} of the {planned} trials of {command}"
+        parts.append(f"- **full leaderboard**: {done} of the {planned} trials of "
+                     f"{leaderboard_command(df['name'].iloc[0])}"
                      + (": an interim look, whose decided comparisons may not hold once the "
                         "rest are run" if interim else " (complete)"))
     parts += ["", LEGEND, ""]
@@ -167,12 +170,10 @@ def coverage(df: pd.DataFrame) -> list[str]:
     pending, and the time left, priced from the wall times of the finished trials in ``df``
     (the scenarios that cannot finish in a sitting, with the budget they would need)."""
     from dio_bench.errors import DioError
-    from dio_bench.harness.estimate import hours, total
 
-    methods = " ".join(LEADERBOARD_METHODS)
     out = ["## The full budget: done and left", "",
-           f"Per registered scenario, the trials of `dio-bench run NAME --budget full --methods "
-           f"{methods}` (`none` and each method at the budget's weights and seeds) that this "
+           f"Per registered scenario, the trials of {leaderboard_command('NAME')} "
+           "(`none` and each method at the budget's weights and seeds) that this "
            f"export holds, and the time the rest would take at {WORKERS} workers, priced by the "
            "median wall time of the most similar finished trials (`dio-bench run --dry-run`).",
            "", f"| scenario | trials | done | pending | time left @{WORKERS} workers | priced by |",
