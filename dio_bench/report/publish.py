@@ -9,6 +9,7 @@ from pathlib import Path
 
 import pandas as pd
 
+from dio_bench.errors import DioError
 from dio_bench.export import atomic_write
 from dio_bench.harness.estimate import Line, estimate, hours, total
 from dio_bench.report.leaderboard import (METRICS, SECTION, best_arms_markdown, cells_markdown,
@@ -106,8 +107,6 @@ def completeness(df: pd.DataFrame) -> tuple[int, int] | None:
     that is not a registered scenario). A page short of its plan is an interim look: a
     comparison it decides may not hold once the rest are run (gridworld-dense's placebo at
     β = 1 did not)."""
-    from dio_bench.errors import DioError
-
     name = str(df["name"].iloc[0])
     if set(df["budget"]) != {"full"} or df["name"].nunique() != 1 or name not in registry():
         return None
@@ -169,8 +168,6 @@ def coverage(df: pd.DataFrame) -> list[str]:
     """What each registered scenario's full leaderboard still needs: its trials done and
     pending, and the time left, priced from the wall times of the finished trials in ``df``
     (the scenarios that cannot finish in a sitting, with the budget they would need)."""
-    from dio_bench.errors import DioError
-
     out = ["## The full budget: done and left", "",
            f"Per registered scenario, the trials of {leaderboard_command('NAME')} "
            "(`none` and each method at the budget's weights and seeds) that this "
