@@ -48,8 +48,9 @@ def test_a_section_too_small_to_decide_says_so():
     _, comps = section(df[df["seed"] < 5])
     said = findings(comps)
     # 5 pairs give p >= 0.0625 even before Holm: the clear effect at beta 10 cannot be decided
-    assert said[0] == ("Nothing in this section can be decided: with 5 paired seeds and "
-                       "4 tests no Holm-corrected signed-rank p falls below 0.25.")
+    assert said[0] == ("Nothing in this section can be decided: with 5 paired seeds no "
+                       "signed-rank p falls below 0.0625 even before Holm's correction for 4 "
+                       "tests.")
     assert not any("fewer than `none`" in s for s in said)
 
 
@@ -120,5 +121,6 @@ def test_an_arm_with_too_few_pairs_is_undecidable_not_unseparated():
             "falls below 0.0625).") in said
     # a section that cannot decide anything says so once, not once per arm
     said = findings(section(rows(5))[1])
-    assert said == ["Nothing in this section can be decided: with 5 paired seeds and 4 tests "
-                    "no Holm-corrected signed-rank p falls below 0.25."]
+    assert said == ["Nothing in this section can be decided: with 5 paired seeds no "
+                    "signed-rank p falls below 0.0625 even before Holm's correction for 4 "
+                    "tests."]

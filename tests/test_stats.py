@@ -94,6 +94,9 @@ def test_undecidable_names_the_floor_only_when_it_blocks_alpha():
     assert undecidable(6, tests=2) == ("with 6 paired seeds and 2 tests no Holm-corrected "
                                        "signed-rank p falls below 0.0625")
     assert undecidable(10, tests=36).endswith("falls below 0.0703")
+    # too few pairs for even one uncorrected test: the raw floor is named, not Holm's capped 1
+    assert undecidable(2, tests=4) == ("with 2 paired seeds no signed-rank p falls below 0.5 "
+                                       "even before Holm's correction for 4 tests")
     assert undecidable(20, tests=36) == ""
 
 

@@ -197,9 +197,14 @@ def undecidable(n: int, tests: int = 1, alpha: float = ALPHA) -> str:
     floor = holm_floor(n, tests)
     if floor < alpha:
         return ""
-    among = f" and {tests} tests" if tests > 1 else ""
-    kind = "Holm-corrected signed-rank" if tests > 1 else "signed-rank"
-    return f"with {n} paired seeds{among} no {kind} p falls below {floor:.3g}"
+    raw = smallest_p(n)
+    if tests == 1 or raw >= alpha:
+        # Too few pairs for any test at all: the raw floor is the number that blocks; Holm's
+        # (often capped at 1) would hide it.
+        before = f" even before Holm's correction for {tests} tests" if tests > 1 else ""
+        return f"with {n} paired seeds no signed-rank p falls below {raw:.3g}{before}"
+    return (f"with {n} paired seeds and {tests} tests no Holm-corrected signed-rank p falls "
+            f"below {floor:.3g}")
 
 
 def holm(pvalues: Sequence[float]) -> list[float]:
