@@ -193,14 +193,15 @@ def holm_floor(n: int, tests: int = 1) -> float:
 def undecidable(n: int, tests: int = 1, alpha: float = ALPHA) -> str:
     """Why no test of ``n`` pairs among ``tests`` Holm-corrected ones can reach ``alpha`` ('' when
     one can): Holm multiplies the family's smallest p by ``tests``, and that p is at best
-    :func:`smallest_p`. Says so, rather than letting "not separated" read as "no effect"."""
+    :func:`smallest_p`. Names whichever floor blocks, raw before corrected, rather than letting
+    "not separated" read as "no effect"."""
     floor = holm_floor(n, tests)
     if floor < alpha:
         return ""
     raw = smallest_p(n)
-    if tests == 1 or raw >= alpha:
-        # Too few pairs for any test at all: the raw floor is the number that blocks; Holm's
-        # (often capped at 1) would hide it.
+    if raw >= alpha:
+        # Too few pairs for even one uncorrected test: the raw floor is the number that
+        # blocks, and Holm's (often capped at 1) would hide it.
         before = f" even before Holm's correction for {tests} tests" if tests > 1 else ""
         return f"with {n} paired seeds no signed-rank p falls below {raw:.3g}{before}"
     return (f"with {n} paired seeds and {tests} tests no Holm-corrected signed-rank p falls "
