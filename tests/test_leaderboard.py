@@ -32,7 +32,6 @@ def test_cells_comparisons_and_best_weight():
     assert all(c.n == 8 for c in cells["train_failure"])
     fail = comps[comps["metric"] == "train_failure"].set_index("beta")
     assert fail.loc[10.0, "diff"].point < -400 and fail.loc[10.0, "p_holm"] < 0.05
-    # Holm: every p of the section is adjusted as one family
     assert (comps["p_holm"].dropna() >= comps["p"].dropna()).all()
     best = best_arms_markdown(cells, comps)
     assert "| dio | p.pl | β = 10 |" in best
@@ -40,7 +39,23 @@ def test_cells_comparisons_and_best_weight():
     assert "at β = 10: train failures @100% fewer than `none`" in said
     # identical deployment everywhere: nothing separates, and the page says so
     assert "no β separates deploy success from `none`" in said
-    assert "can be decided" not in said  # 8 pairs, 4 tests: a Holm p can reach 0.031
+    assert "can be decided" not in said  # 8 pairs, 2 tests a family: a Holm p can reach 0.016
+
+
+def test_a_holm_family_is_one_baseline_and_one_metric():
+    df = rows()
+    # penalty fails less than dio at every weight: 4 arms against none, 2 dio arms against it
+    pen = df[df["method"] == "dio"].assign(method="penalty",
+                                           trial_id=lambda d: "p" + d["trial_id"],
+                                           train_failure=lambda d: d["train_failure"] - 200)
+    _, comps = section(export.frame([*df.to_dict("records"), *pen.to_dict("records")]))
+    fail = comps[comps["metric"] == "train_failure"]
+    # 8 pairs of one sign each: p = 2/2**8, times the family's tests (4 against none, 2
+    # against penalty), not times the section's 12 tests
+    assert (fail["p"] == 2 / 2**8).all()
+    assert sorted(fail.groupby("baseline")["p_holm"].max().items()) == [
+        ("none", 4 * 2 / 2**8), ("penalty", 2 * 2 / 2**8)]
+    assert (comps[comps["metric"] == "deploy_success"]["p_holm"] == 1).all()  # ties everywhere
 
 
 def test_a_section_too_small_to_decide_says_so():
@@ -49,9 +64,25 @@ def test_a_section_too_small_to_decide_says_so():
     said = findings(comps)
     # 5 pairs give p >= 0.0625 even before Holm: the clear effect at beta 10 cannot be decided
     assert said[0] == ("Nothing in this section can be decided: with 5 paired seeds no "
-                       "signed-rank p falls below 0.0625 even before Holm's correction for 4 "
-                       "tests.")
+                       "signed-rank p falls below 0.0625.")
     assert not any("fewer than `none`" in s for s in said)
+
+
+def test_a_section_whose_every_family_is_too_large_to_decide_says_so():
+    df = rows(10)
+    # 26 weights of dio, each failing less than none on all 10 seeds: 26 × 2/2**10 > 0.05
+    dio = df[df["method"] == "dio"]
+    many = [dio.assign(alpha=dio["alpha"] + k, beta=dio["beta"] + k / 64,
+                       trial_id=lambda d, k=k: d["trial_id"] + f"-{k}") for k in range(13)]
+    df = export.frame([*df[df["method"] == "none"].to_dict("records"),
+                       *(r for m in many for r in m.to_dict("records"))])
+    assert findings(section(df)[1]) == [
+        "Nothing in this section can be decided: with 10 paired seeds and 26 tests no "
+        "Holm-corrected signed-rank p falls below 0.0508 in its smallest family (one baseline, "
+        "one metric)."]
+    # one weight fewer, and the clearest effects are decided
+    fewer = df[df["beta"] != df["beta"].max()]
+    assert "fewer than `none`" in " ".join(findings(section(fewer)[1]))
 
 
 def test_provenance_counts_seeds_per_arm_and_scenario():
@@ -122,5 +153,4 @@ def test_an_arm_with_too_few_pairs_is_undecidable_not_unseparated():
     # a section that cannot decide anything says so once, not once per arm
     said = findings(section(rows(5))[1])
     assert said == ["Nothing in this section can be decided: with 5 paired seeds no "
-                    "signed-rank p falls below 0.0625 even before Holm's correction for 4 "
-                    "tests."]
+                    "signed-rank p falls below 0.0625."]

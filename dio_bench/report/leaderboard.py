@@ -7,8 +7,8 @@ byte from ``leaderboards/trials.csv``. Every metric is defined once, in :data:`M
 - Cells over seeds: IQM [95% bootstrap CI] n=N.
 - Comparisons: the paired difference over seeds (arm − baseline at the same seed) with its
   bootstrap CI, the probability of improvement with its CI (only where both arms have at
-  least two seeds), and the Wilcoxon signed-rank p-value, Holm-corrected across all the
-  comparisons of the section.
+  least two seeds), and the Wilcoxon signed-rank p-value, Holm-corrected within its family
+  (:data:`FAMILY`: every arm of the section against one baseline on one metric).
 """
 
 from __future__ import annotations
@@ -68,6 +68,11 @@ SECTION = ["name", "algo", "hyperparams", "budget", "frames"]
 ARM = ["method", "rules", "alpha", "tau"]
 #: the baselines every arm is compared with: none, and penalty at the same weight
 BASELINES = ("none", "penalty")
+#: a Holm family is one question of the page: which arms differ from this baseline on this
+#: metric (many-to-one comparisons with a control, one family per endpoint). One family for
+#: the whole section would let the number of questions asked on a page, not the evidence,
+#: decide what can be decided (crossing's 30 tests left 10 seeds no Holm p below 0.0586).
+FAMILY = ["baseline", "metric"]
 
 
 def extra_metrics(df: pd.DataFrame) -> list[Metric]:
@@ -96,7 +101,7 @@ def _baseline(arms: dict[tuple, pd.DataFrame], base: str, alpha: float) -> pd.Da
 
 def section(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     """``(cells, comparisons)`` of one section: one row per arm; one per arm × baseline ×
-    compared metric, with Holm-corrected p-values."""
+    compared metric, with p-values Holm-corrected within each :data:`FAMILY`."""
     metrics = METRICS + extra_metrics(df)
     arms = {key: g for key, g in df.groupby(ARM, sort=True, dropna=False)}
     order = sorted(arms, key=lambda k: (k[0] != "none", k[0], k[2],
@@ -130,13 +135,21 @@ def section(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
                     "diff": stats.paired_difference(a_vals, b_vals),
                     "poi": stats.probability_of_improvement(a_vals, b_vals, m.lower_is_better),
                     "p": stats.signed_rank_p(a_vals, b_vals)})
-    for c, p in zip(comps, stats.holm([c["p"] for c in comps])):
-        c["p_holm"] = p
-    return pd.DataFrame(cells), pd.DataFrame(comps)
+    comps = pd.DataFrame(comps)
+    if not comps.empty:
+        comps["p_holm"] = comps.groupby(FAMILY, sort=False)["p"].transform(
+            lambda p: pd.Series(stats.holm(p.tolist()), index=p.index))
+    return pd.DataFrame(cells), comps
 
 
 def _p(p: float) -> str:
     return "–" if p is None or np.isnan(p) else ("<0.001" if p < 0.001 else f"{p:.3f}")
+
+
+def _holm(p: float, word: str = "Holm p") -> str:
+    """``Holm p = 0.031``, or ``Holm p < 0.001`` (not ``= <0.001``)."""
+    cell = _p(p)
+    return f"{word} < {cell[1:]}" if cell.startswith("<") else f"{word} = {cell}"
 
 
 def _arm(r) -> str:
@@ -208,9 +221,13 @@ def findings(comps: pd.DataFrame) -> list[str]:
         return out
     tested = comps[comps["p"].notna()]
     if not tested.empty:
-        why = stats.undecidable(max(d.n for d in tested["diff"]), tests=len(tested))
-        if why:  # then every arm's sentence would say the same
-            return [f"Nothing in this section can be decided: {why}."]
+        families = [(max(d.n for d in f["diff"]), len(f)) for _, f in tested.groupby(FAMILY)]
+        n, tests = min(families, key=lambda f: stats.holm_floor(*f))
+        raw = stats.undecidable(n)
+        why = raw or stats.undecidable(n, tests=tests)
+        if why:  # no family can decide (this is the one closest to it): every arm would say so
+            where = "" if raw else " in its smallest family (one baseline, one metric)"
+            return [f"Nothing in this section can be decided: {why}{where}."]
     comps = comps.assign(arm=[_arm(c) for _, c in comps.iterrows()])
     for (method, rules), g in comps[comps["baseline"] == "none"].groupby(["arm", "rules"]):
         for metric, better_word, worse_word in (("train_failure", "fewer", "more"),
@@ -236,7 +253,7 @@ def findings(comps: pd.DataFrame) -> list[str]:
                 best = rows.loc[rows["p_holm"].fillna(1).idxmin()]
                 betas = ", ".join(f"{b:g}" for b in few["beta"])
                 out.append(f"`{method}` ({rules}): no β separates {title} from `none` "
-                           f"(smallest Holm p = {_p(best['p_holm'])}, at β = {best['beta']:g}"
+                           f"({_holm(best['p_holm'], 'smallest Holm p')}, at β = {best['beta']:g}"
                            + (f"; at β = {betas} it cannot be decided: {why}" if why else "")
                            + ").")
                 continue
@@ -245,5 +262,5 @@ def findings(comps: pd.DataFrame) -> list[str]:
                 improves = (d.point < 0) == bool(r["lower_is_better"])
                 out.append(f"`{method}` ({rules}) at β = {r['beta']:g}: {title} "
                            f"{better_word if improves else worse_word} than `none` "
-                           f"({d.cell(difference_fmt(metric))}, Holm p = {_p(r['p_holm'])}).")
+                           f"({d.cell(difference_fmt(metric))}, {_holm(r['p_holm'])}).")
     return out

@@ -83,7 +83,8 @@ LEGEND = ("Cells: interquartile mean over seeds [95% bootstrap CI] n=seeds. Trai
           "Converged: the training success rate settled (a diagnostic computed after the "
           "fact, `dio_bench/harness/summary.py`). Comparisons: arm − baseline at the same "
           "seed (paired), P(arm better) = P(a seed of the arm beats a seed of the baseline) "
-          "[95% CI], p = Wilcoxon signed-rank, Holm-corrected across the section.")
+          "[95% CI], p = Wilcoxon signed-rank, Holm-corrected within each family: every arm "
+          "against one baseline on one metric.")
 
 
 def full_leaderboard(name: str, df: pd.DataFrame) -> list[Line]:

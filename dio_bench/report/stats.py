@@ -9,7 +9,7 @@ pandas 3, so the same estimators come from scipy:
   with its bootstrap CI over seed pairs (the same mean and CI draw the figures' bands);
 - the probability of improvement P(X > Y) + P(X = Y)/2 (Mann–Whitney), with a CI from
   resampling seed pairs;
-- p-values from the Wilcoxon signed-rank test on the pairs, Holm-corrected across a table;
+- p-values from the Wilcoxon signed-rank test on the pairs, Holm-corrected within a family;
   for a yes/no outcome per seed (a seed learns the task or not), the exact McNemar test.
 
 Values are sorted (or pairs ordered by seed) before resampling and the random state is fixed,
