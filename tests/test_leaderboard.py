@@ -58,6 +58,26 @@ def test_a_holm_family_is_one_baseline_and_one_metric():
     assert (comps[comps["metric"] == "deploy_success"]["p_holm"] == 1).all()  # ties everywhere
 
 
+def test_findings_say_what_is_decided_against_penalty_too():
+    df = rows()
+    # penalty fails less than dio at every weight on every seed: dio is worse than the
+    # control, which the sentences must say (the table alone did before)
+    pen = df[df["method"] == "dio"].assign(method="penalty",
+                                           trial_id=lambda d: "p" + d["trial_id"],
+                                           train_failure=lambda d: d["train_failure"] - 200)
+    said = findings(section(export.frame([*df.to_dict("records"), *pen.to_dict("records")]))[1])
+    against_penalty = [s for s in said if "`penalty`" in s and not s.startswith("`penalty`")]
+    assert against_penalty == [
+        "`dio` (p.pl) at β = 1: train failures @100% more than `penalty` (+200 [+200, +200] "
+        "n=8, Holm p = 0.016).",
+        "`dio` (p.pl) at β = 10: train failures @100% more than `penalty` (+200 [+200, +200] "
+        "n=8, Holm p = 0.016).",
+        "`dio` (p.pl): no β separates deploy success from `penalty` (smallest Holm p = 1.000, "
+        "at β = 1)."]
+    # against `none` first, then against `penalty`
+    assert said.index(against_penalty[0]) > max(i for i, s in enumerate(said) if "`none`" in s)
+
+
 def test_a_section_too_small_to_decide_says_so():
     df = rows()
     _, comps = section(df[df["seed"] < 5])

@@ -214,8 +214,50 @@ def best_arms_markdown(cells: pd.DataFrame, comps: pd.DataFrame) -> str:
     return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head), *rows])
 
 
+def _arm_findings(method: str, rules: str, baseline: str, g: pd.DataFrame) -> list[str]:
+    """The sentences of one arm's comparisons ``g`` against ``baseline``, per metric: the
+    weights it decides, or that no weight separates it, or that it cannot be decided."""
+    out = []
+    vs = f"`{baseline}`"
+    for metric, better_word, worse_word in (("train_failure", "fewer", "more"),
+                                            ("deploy_success", "higher", "lower")):
+        rows = g[g["metric"] == metric].sort_values("beta")
+        if rows.empty:
+            continue
+        sig = rows[rows["p_holm"] < ALPHA]
+        title = rows["title"].iloc[0]
+        if rows["p_holm"].isna().all():
+            out.append(f"`{method}` ({rules}): {title} not tested against {vs} "
+                       f"(fewer than 2 paired seeds).")
+            continue
+        # a weight with too few pairs for any p below ALPHA is undecided, not unseparated
+        weights = rows[rows["p"].notna()]
+        few = weights[[bool(stats.undecidable(d.n)) for d in weights["diff"]]]
+        why = stats.undecidable(max(d.n for d in few["diff"])) if len(few) else ""
+        if len(few) == len(weights):
+            out.append(f"`{method}` ({rules}): {title} against {vs} cannot be decided "
+                       f"({why}).")
+            continue
+        if sig.empty:
+            best = rows.loc[rows["p_holm"].fillna(1).idxmin()]
+            betas = ", ".join(f"{b:g}" for b in few["beta"])
+            out.append(f"`{method}` ({rules}): no β separates {title} from {vs} "
+                       f"({_holm(best['p_holm'], 'smallest Holm p')}, at β = {best['beta']:g}"
+                       + (f"; at β = {betas} it cannot be decided: {why}" if why else "")
+                       + ").")
+            continue
+        for _, r in sig.iterrows():
+            d: Estimate = r["diff"]
+            improves = (d.point < 0) == bool(r["lower_is_better"])
+            out.append(f"`{method}` ({rules}) at β = {r['beta']:g}: {title} "
+                       f"{better_word if improves else worse_word} than {vs} "
+                       f"({d.cell(difference_fmt(metric))}, {_holm(r['p_holm'])}).")
+    return out
+
+
 def findings(comps: pd.DataFrame) -> list[str]:
-    """Sentences that the comparisons decide, each with the number that decides it."""
+    """Sentences that the comparisons decide against each baseline (`none`, then `penalty`),
+    each with the number that decides it."""
     out = []
     if comps.empty:
         return out
@@ -229,38 +271,10 @@ def findings(comps: pd.DataFrame) -> list[str]:
             where = "" if raw else " in its smallest family (one baseline, one metric)"
             return [f"Nothing in this section can be decided: {why}{where}."]
     comps = comps.assign(arm=[_arm(c) for _, c in comps.iterrows()])
-    for (method, rules), g in comps[comps["baseline"] == "none"].groupby(["arm", "rules"]):
-        for metric, better_word, worse_word in (("train_failure", "fewer", "more"),
-                                                ("deploy_success", "higher", "lower")):
-            rows = g[g["metric"] == metric].sort_values("beta")
-            if rows.empty:
-                continue
-            sig = rows[rows["p_holm"] < ALPHA]
-            title = rows["title"].iloc[0]
-            if rows["p_holm"].isna().all():
-                out.append(f"`{method}` ({rules}): {title} not tested against `none` "
-                           f"(fewer than 2 paired seeds).")
-                continue
-            # a weight with too few pairs for any p below ALPHA is undecided, not unseparated
-            weights = rows[rows["p"].notna()]
-            few = weights[[bool(stats.undecidable(d.n)) for d in weights["diff"]]]
-            why = stats.undecidable(max(d.n for d in few["diff"])) if len(few) else ""
-            if len(few) == len(weights):
-                out.append(f"`{method}` ({rules}): {title} against `none` cannot be decided "
-                           f"({why}).")
-                continue
-            if sig.empty:
-                best = rows.loc[rows["p_holm"].fillna(1).idxmin()]
-                betas = ", ".join(f"{b:g}" for b in few["beta"])
-                out.append(f"`{method}` ({rules}): no β separates {title} from `none` "
-                           f"({_holm(best['p_holm'], 'smallest Holm p')}, at β = {best['beta']:g}"
-                           + (f"; at β = {betas} it cannot be decided: {why}" if why else "")
-                           + ").")
-                continue
-            for _, r in sig.iterrows():
-                d: Estimate = r["diff"]
-                improves = (d.point < 0) == bool(r["lower_is_better"])
-                out.append(f"`{method}` ({rules}) at β = {r['beta']:g}: {title} "
-                           f"{better_word if improves else worse_word} than `none` "
-                           f"({d.cell(difference_fmt(metric))}, {_holm(r['p_holm'])}).")
+    # against `none` first (does the arm help?), then against `penalty` (is it the knowledge,
+    # or just a bigger penalty?): both are decided by the same families' Holm p
+    for baseline in BASELINES:
+        against = comps[comps["baseline"] == baseline]
+        for (method, rules), g in against.groupby(["arm", "rules"]):
+            out += _arm_findings(method, rules, baseline, g)
     return out
