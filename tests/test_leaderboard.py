@@ -26,6 +26,12 @@ def rows(seeds: int = 8):
     return export.frame(out)
 
 
+def as_penalty(df, fewer_failures: int = 0):
+    """The rows ``df`` as a `penalty` arm (new trial ids), failing ``fewer_failures`` less."""
+    return df.assign(method="penalty", trial_id=lambda d: "p" + d["trial_id"],
+                     train_failure=lambda d: d["train_failure"] - fewer_failures)
+
+
 def test_cells_comparisons_and_best_weight():
     cells, comps = section(rows())
     assert list(cells["method"]) == ["none", "dio", "dio"] and set(cells["seeds"]) == {8}
@@ -45,9 +51,7 @@ def test_cells_comparisons_and_best_weight():
 def test_a_holm_family_is_one_baseline_and_one_metric():
     df = rows()
     # penalty fails less than dio at every weight: 4 arms against none, 2 dio arms against it
-    pen = df[df["method"] == "dio"].assign(method="penalty",
-                                           trial_id=lambda d: "p" + d["trial_id"],
-                                           train_failure=lambda d: d["train_failure"] - 200)
+    pen = as_penalty(df[df["method"] == "dio"], fewer_failures=200)
     _, comps = section(export.frame([*df.to_dict("records"), *pen.to_dict("records")]))
     fail = comps[comps["metric"] == "train_failure"]
     # 8 pairs of one sign each: p = 2/2**8, times the family's tests (4 against none, 2
@@ -62,9 +66,7 @@ def test_findings_say_what_is_decided_against_penalty_too():
     df = rows()
     # penalty fails less than dio at every weight on every seed: dio is worse than the
     # control, which the sentences must say (the table alone did before)
-    pen = df[df["method"] == "dio"].assign(method="penalty",
-                                           trial_id=lambda d: "p" + d["trial_id"],
-                                           train_failure=lambda d: d["train_failure"] - 200)
+    pen = as_penalty(df[df["method"] == "dio"], fewer_failures=200)
     said = findings(section(export.frame([*df.to_dict("records"), *pen.to_dict("records")]))[1])
     against_penalty = [s for s in said if "`penalty`" in s and not s.startswith("`penalty`")]
     assert against_penalty == [
@@ -157,7 +159,7 @@ def test_an_arm_with_too_few_pairs_is_undecidable_not_unseparated():
     # a penalty arm with 5 seeds beside dio's 12: the section can decide, that arm cannot,
     # even though its crashes are lower on every seed
     five = df[(df["method"] == "dio") & (df["beta"] == 10.0) & (df["seed"] < 5)]
-    penalty = five.assign(method="penalty", trial_id=lambda d: "p" + d["trial_id"])
+    penalty = as_penalty(five)
     said = findings(section(export.frame([*df.to_dict("records"),
                                           *penalty.to_dict("records")]))[1])
     assert ("`penalty` (p.pl): train failures @100% against `none` cannot be decided (with 5 "
