@@ -80,7 +80,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--results", default=None, help="SQLite store (default $DIO_BENCH_RESULTS "
                    "or ./dio-results.sqlite)")
     r.add_argument("--export", default=None, metavar="CSV",
-                   help="grow this export as trials finish; trials already in it are skipped")
+                   help="grow this export as trials finish (the plan's trials the store already "
+                        "holds join it first); trials already in it are skipped")
     r.add_argument("--leaderboards", default="leaderboards", help="where tables are written")
     r.add_argument("--tensorboard", default=None, metavar="DIR",
                    help="log each trial's training curves here (SB3's TensorBoard logger; "

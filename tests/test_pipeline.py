@@ -99,6 +99,23 @@ def test_the_protocol_acceptance_run(tmp_path, capsys):
             == (tmp_path / "lb" / "gridworld-intermediate.smoke.md").read_text())
 
 
+def test_trials_already_in_the_store_join_the_export(tmp_path, capsys):
+    """A plan's trials that an earlier command ran into the store (here without an export, as
+    `run` before `paper`) are skipped and copied into the export the sweep grows, so a report
+    read from that export has them; before, they were in neither the export nor any rerun."""
+    assert run(tmp_path, "gridworld-intermediate", "--alphas", "0", "1") == 0
+    assert run(tmp_path, "gridworld-intermediate", "--alphas", "0", "1", "64",
+               "--export", str(tmp_path / "t.csv")) == 0
+    assert "1 run, 2 already" in capsys.readouterr().err
+    assert main(["export", "--results", str(tmp_path / "r.sqlite"),
+                 "--out", str(tmp_path / "all.csv")]) == 0
+    # the same bytes as exporting the whole store: the copied rows are the store's own
+    assert (tmp_path / "t.csv").read_text() == (tmp_path / "all.csv").read_text()
+    from dio_bench.export import read
+
+    assert sorted(read(tmp_path / "t.csv")["alpha"]) == [0, 1, 64]
+
+
 def test_hyperparameter_override_trains_anew(tmp_path, capsys):
     assert run(tmp_path, "gridworld-intermediate", "--alphas", "0") == 0
     assert run(tmp_path, "gridworld-intermediate", "--alphas", "0", "--hyperparams",

@@ -113,7 +113,8 @@ class Sweep:
         self.specs = list(specs)
         self.export = Path(export) if export is not None else None
         # done in the store, or in the export a sweep grows (a later session resumes from it)
-        done = store.done_ids() | export_mod.done_ids(self.export)
+        self._stored, self._exported = store.done_ids(), export_mod.done_ids(self.export)
+        done = self._stored | self._exported
         self.pending = [s for s in self.specs if s.trial_id not in done]
         self._by_id = {s.trial_id: s for s in self.pending}
         self.skipped = len(self.specs) - len(self.pending)
@@ -139,6 +140,7 @@ class Sweep:
             address: str | None = None) -> "Sweep":
         if executor not in EXECUTORS:
             raise DioError(f"unknown executor {executor!r} (choose from {', '.join(EXECUTORS)})")
+        self._export_stored()
         if self.progress:
             self.progress.start(self.specs, self.pending)
         if not self.pending:
@@ -155,6 +157,18 @@ class Sweep:
         else:
             self._run_pool(min(workers, len(self.pending)))
         return self
+
+    def _export_stored(self) -> None:
+        """Copy into the export the plan's trials that the store finished but the export lacks
+        (e.g. `run` into the same store before `paper`): a sweep skips them, so without this
+        a report read from the export would miss them and no rerun would add them."""
+        if self.export is None:
+            return
+        missing = {s.trial_id for s in self.specs} & (self._stored - self._exported)
+        if missing:
+            rows = self.store.trials(status="done").to_dict("records")
+            export_mod.merge(self.export,
+                             [export_mod.export_row(r) for r in rows if r["trial_id"] in missing])
 
     def _run_pool(self, workers: int) -> None:
         ctx = mp.get_context("spawn")  # no forked torch / ProbLog state in the workers
