@@ -213,8 +213,7 @@ def _frame(store, export: str | None, ids: set[str] | None = None):
         df = export_mod.read(export)
         rows.update({r["trial_id"]: r for r in df.to_dict("records")})
     if store is not None:
-        trials = store.trials(status="done")
-        rows.update({r["trial_id"]: export_mod.export_row(r) for r in trials.to_dict("records")})
+        rows.update({r["trial_id"]: r for r in export_mod.stored_rows(store)})
     if ids is not None:
         rows = {k: v for k, v in rows.items() if k in ids}
     return export_mod.frame(rows.values())

@@ -74,6 +74,11 @@ def export_row(row: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def stored_rows(store) -> list[dict[str, Any]]:
+    """The export rows of every finished trial in ``store`` (a :class:`~dio_bench.store.Store`)."""
+    return [export_row(r) for r in store.trials(status="done").to_dict("records")]
+
+
 def _ordered(df: pd.DataFrame) -> pd.DataFrame:
     extra = sorted(c for c in df.columns if c not in COLUMNS)  # e.g. deploy_speed
     df = df.reindex(columns=COLUMNS + extra)

@@ -113,8 +113,11 @@ class Sweep:
         self.specs = list(specs)
         self.export = Path(export) if export is not None else None
         # done in the store, or in the export a sweep grows (a later session resumes from it)
-        self._stored, self._exported = store.done_ids(), export_mod.done_ids(self.export)
-        done = self._stored | self._exported
+        stored, exported = store.done_ids(), export_mod.done_ids(self.export)
+        done = stored | exported
+        # the plan's trials the store finished but the export lacks: they join it (run())
+        self._unexported = ({s.trial_id for s in self.specs} & (stored - exported)
+                            if self.export is not None else set())
         self.pending = [s for s in self.specs if s.trial_id not in done]
         self._by_id = {s.trial_id: s for s in self.pending}
         self.skipped = len(self.specs) - len(self.pending)
@@ -162,13 +165,9 @@ class Sweep:
         """Copy into the export the plan's trials that the store finished but the export lacks
         (e.g. `run` into the same store before `paper`): a sweep skips them, so without this
         a report read from the export would miss them and no rerun would add them."""
-        if self.export is None:
-            return
-        missing = {s.trial_id for s in self.specs} & (self._stored - self._exported)
-        if missing:
-            rows = self.store.trials(status="done").to_dict("records")
-            export_mod.merge(self.export,
-                             [export_mod.export_row(r) for r in rows if r["trial_id"] in missing])
+        if self._unexported:
+            export_mod.merge(self.export, [r for r in export_mod.stored_rows(self.store)
+                                           if r["trial_id"] in self._unexported])
 
     def _run_pool(self, workers: int) -> None:
         ctx = mp.get_context("spawn")  # no forked torch / ProbLog state in the workers
