@@ -102,6 +102,7 @@ def _nightly_bench(*args: str, env=None) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.slow
+@pytest.mark.nightly_only  # two benchmark runs: the slow tier's longest test
 def test_a_slowed_oracle_fails_the_benchmark_check(tmp_path):
     # against a baseline recorded here and now, into a directory beside another processor's
     base = tmp_path / "oracle"
