@@ -140,10 +140,11 @@ def _parser() -> argparse.ArgumentParser:
     pa.add_argument("--seeds", type=int, default=None, help="seeds per arm (default: budget's)")
     pa.add_argument("--results", default=None, help="SQLite store (default $DIO_BENCH_RESULTS "
                     "or ./dio-results.sqlite)")
-    pa.add_argument("--export", default="leaderboards/trials.csv", metavar="CSV",
-                    help="the export it grows and reports from (default leaderboards/trials.csv)")
-    pa.add_argument("--out", default="paper", help="where REPORT.md and figures/ go "
-                    "(default paper)")
+    pa.add_argument("--export", default=None, metavar="CSV",
+                    help="the export it grows and reports from (default leaderboards/trials.csv "
+                    "at the full budget, paper/BUDGET/trials.csv at any other)")
+    pa.add_argument("--out", default=None, help="where REPORT.md and figures/ go (default paper "
+                    "at the full budget, paper/BUDGET at any other)")
     pa.add_argument("--report-only", action="store_true",
                     help="train nothing: regenerate the report from the export")
     pa.add_argument("--only", nargs="+", default=None, metavar="SCENARIO",
@@ -325,6 +326,18 @@ def cmd_bench(args) -> int:
     return 0
 
 
+def paper_paths(budget: str, export: str | None, out: str | None) -> tuple[str, Path]:
+    """The export and report directory of ``dio-bench paper`` at ``budget``.
+
+    Only the full budget defaults to the committed ``leaderboards/trials.csv`` and ``paper/``:
+    a smoke run in a checkout (the way a new user tries the command) must neither append its
+    rows to the committed export nor overwrite the committed report and figures.
+    """
+    if budget == "full":
+        return export or "leaderboards/trials.csv", Path(out or "paper")
+    return export or f"paper/{budget}/trials.csv", Path(out or f"paper/{budget}")
+
+
 def cmd_paper(args) -> int:
     from dio_bench.export import atomic_write
     from dio_bench.harness.executors import run_sweep
@@ -332,6 +345,7 @@ def cmd_paper(args) -> int:
     from dio_bench.store import Store
 
     _check_workers(args.workers)
+    args.export, out = paper_paths(args.budget, args.export, args.out)
     specs = paper_plan(args.budget, args.seeds)
     todo = specs
     if args.only:
@@ -348,7 +362,6 @@ def cmd_paper(args) -> int:
         failed = run_sweep(Store(args.results), todo, progress=not args.no_progress,
                            export=args.export, workers=args.workers).failed
     df = _frame(None, args.export, {s.trial_id for s in specs})
-    out = Path(args.out)
     try:
         figs = figures(df, args.budget, out / "figures")
         atomic_write(out / "REPORT.md", report(df, args.budget, out / "figures", specs) + "\n")

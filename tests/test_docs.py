@@ -15,6 +15,7 @@ ELSEWHERE = {
     ("docs/adding-a-scenario.md", "tests/test_lavagap.py"): "the tutorial's plugin",
     ("docs/adding-a-scenario.md", "leaderboards/lavagap-slippery.smoke.md"): "the tutorial's run",
     ("docs/extending.md", "dio_bench/rules/"): "an installed copy",
+    ("README.md", "paper/smoke/"): "a smoke run's output, ignored by git",
 }
 
 

@@ -8,7 +8,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from dio_bench.cli import main
+from dio_bench.cli import main, paper_paths
+from dio_bench.export import read as export_read
 from dio_bench.harness.plan import PAPER_ALPHAS
 from dio_bench.report.paper import (CLAIMS, LARGE_GRIDS, PAPER_TABLES, _learners_markdown,
                                     learning_tests, paper_format, paper_plan, report,
@@ -254,22 +255,36 @@ def test_report_without_trials_says_so():
 
 
 @pytest.mark.slow
-def test_the_paper_command_runs_at_the_smoke_budget(tmp_path, capsys):
+def test_the_paper_command_runs_at_the_smoke_budget(tmp_path, capsys, monkeypatch):
     # the minimal density's part of the plan: the whole smoke plan (38 trials, the 100×100 room
     # among them) is most of CI's slow stage, and its other scenarios' report sections are
-    # tested above on rows; `--only` still reports on the whole plan, which this checks too
+    # tested above on rows; `--only` still reports on the whole plan, which this checks too.
+    # Run as in a checkout, with the default export and report directory: a smoke run must
+    # leave the committed leaderboards/trials.csv and paper/REPORT.md alone
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "leaderboards").mkdir()
+    committed = tmp_path / "leaderboards" / "trials.csv"
+    committed.write_text("kept as it was\n")
     smoke = paper_plan("smoke")
     part = sum(s.scenario == "gridworld-minimal" for s in smoke)
-    args = ["paper", "--budget", "smoke", "--only", "gridworld-minimal", "--export",
-            str(tmp_path / "t.csv"), "--results", str(tmp_path / "r.sqlite"), "--out",
-            str(tmp_path / "paper"), "--no-progress"]
+    args = ["paper", "--budget", "smoke", "--only", "gridworld-minimal", "--results",
+            str(tmp_path / "r.sqlite"), "--no-progress"]
     assert main(args) == 0
     out = capsys.readouterr().out
-    assert "trials of the plan done" in out
-    text = (tmp_path / "paper" / "REPORT.md").read_text()
+    assert "trials of the plan done" in out and "paper/smoke/REPORT.md" in out
+    assert committed.read_text() == "kept as it was\n"
+    assert not (tmp_path / "paper" / "REPORT.md").exists()
+    assert len(export_read(tmp_path / "paper" / "smoke" / "trials.csv")) == part
+    text = (tmp_path / "paper" / "smoke" / "REPORT.md").read_text()
     table = text.split("### Table 1: minimal")[1].split("###")[0]
     assert "not run yet |" not in table and table.count(" | 1 |") == len(PAPER_TABLES[0.05])
     assert "not run yet |" in text.split("### Table 2: intermediate")[1].split("###")[0]
     assert f"trials of the plan not run yet**: {len(smoke) - part}" in text
     assert main([*args, "--report-only"]) == 0
-    assert (tmp_path / "paper" / "REPORT.md").read_text() == text
+    assert (tmp_path / "paper" / "smoke" / "REPORT.md").read_text() == text
+
+
+def test_only_the_full_budget_defaults_to_the_committed_export_and_report():
+    assert paper_paths("full", None, None) == ("leaderboards/trials.csv", Path("paper"))
+    assert paper_paths("smoke", None, None) == ("paper/smoke/trials.csv", Path("paper/smoke"))
+    assert paper_paths("smoke", "t.csv", "out") == ("t.csv", Path("out"))
