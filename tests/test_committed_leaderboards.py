@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import subprocess
 from pathlib import Path
 
 import pytest
@@ -12,11 +13,29 @@ ROOT = Path(__file__).resolve().parent.parent
 EXPORT = ROOT / "leaderboards" / "trials.csv"
 
 
+def committed_pages() -> list[str]:
+    """The pages of ``leaderboards/`` that git tracks (every page there, outside a git checkout).
+
+    ``dio-bench run`` writes its page into ``leaderboards/`` by default, so the README's first
+    command (a smoke run) leaves an untracked smoke page there: that page is the user's, not
+    one the committed export should regenerate.
+    """
+    try:
+        listed = subprocess.run(["git", "ls-files", "-z", "leaderboards"], cwd=ROOT,
+                                capture_output=True, text=True, timeout=60)
+    except OSError:  # no git
+        listed = None
+    if listed is None or listed.returncode != 0 or not listed.stdout:
+        return sorted(p.name for p in (ROOT / "leaderboards").glob("*.md"))
+    paths = [Path(p) for p in listed.stdout.split("\0") if p]
+    return sorted(p.name for p in paths if p.parent == Path("leaderboards") and p.suffix == ".md")
+
+
 @pytest.mark.skipif(not EXPORT.exists(), reason="no committed export in this checkout")
 def test_leaderboards_regenerate_from_trials_csv(tmp_path, capsys):
     assert main(["leaderboard", "--from", str(EXPORT), "--out", str(tmp_path)]) == 0
     capsys.readouterr()
-    pages = sorted(p.name for p in (ROOT / "leaderboards").glob("*.md"))
+    pages = committed_pages()
     assert pages == sorted(p.name for p in tmp_path.glob("*.md"))
     for name in pages + sorted(p.name for p in tmp_path.glob("*.csv")):
         assert (tmp_path / name).read_bytes() == (ROOT / "leaderboards" / name).read_bytes(), name
