@@ -345,7 +345,7 @@ def cmd_paper(args) -> int:
     from dio_bench.store import Store
 
     _check_workers(args.workers)
-    args.export, out = paper_paths(args.budget, args.export, args.out)
+    export, out = paper_paths(args.budget, args.export, args.out)
     specs = paper_plan(args.budget, args.seeds)
     todo = specs
     if args.only:
@@ -356,12 +356,12 @@ def cmd_paper(args) -> int:
                            f"(its scenarios: {', '.join(names)})")
         todo = [s for s in specs if s.scenario in args.only]
     if args.dry_run:
-        return _dry_run(todo, args.results, args.export, args.workers)
+        return _dry_run(todo, args.results, export, args.workers)
     failed = []
     if not args.report_only:
         failed = run_sweep(Store(args.results), todo, progress=not args.no_progress,
-                           export=args.export, workers=args.workers).failed
-    df = _frame(None, args.export, {s.trial_id for s in specs})
+                           export=export, workers=args.workers).failed
+    df = _frame(None, export, {s.trial_id for s in specs})
     try:
         figs = figures(df, args.budget, out / "figures")
         atomic_write(out / "REPORT.md", report(df, args.budget, out / "figures", specs) + "\n")
