@@ -59,6 +59,13 @@ def test_bad_run_arguments(tmp_path, args, expect):
     assert expect in line
 
 
+def test_an_unknown_paper_budget_names_the_experiment_not_a_family(tmp_path):
+    line = one_line_error(run_cli("paper", "--budget", "huge", "--results",
+                                  str(tmp_path / "r.sqlite")))
+    assert "unknown budget 'huge' for the paper's experiment" in line
+    assert "gridworld" not in line
+
+
 def test_malformed_rule_pack_names_file_and_line(tmp_path):
     pack = tmp_path / "bad.pl"
     pack.write_text("dio_label(crash, -1).\ncrash :- a\nb.\n")
