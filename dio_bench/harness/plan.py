@@ -65,6 +65,13 @@ def _pack_sha(path: Path, trusted: bool) -> str:
     return RulePack.from_file(path, **({"trusted": True} if trusted else {})).sha256
 
 
+def check_budget(budget: str, budgets: Mapping[str, Any], owner: str) -> None:
+    """Raise the one-line error for a budget that ``owner`` (a scenario, or the paper's
+    experiment as a whole) does not define."""
+    if budget not in budgets:
+        raise DioError(f"unknown budget {budget!r} for {owner} (choose from {', '.join(budgets)})")
+
+
 def plan(name: str, *, alphas: Sequence[float] | None = None,
          betas: Sequence[float] | None = None, methods: Sequence[str] = ("dio",),
          algos: Sequence[str] = ("ppo",), seeds: int | None = None,
@@ -88,9 +95,7 @@ def plan(name: str, *, alphas: Sequence[float] | None = None,
     override = Path(rules) if rules is not None else None
     specs: list[TrialSpec] = []
     for scenario in resolve(name, densities):
-        if budget not in scenario.budgets:
-            raise DioError(f"unknown budget {budget!r} for {scenario.name} "
-                           f"(choose from {', '.join(scenario.budgets)})")
+        check_budget(budget, scenario.budgets, scenario.name)
         b = scenario.budgets[budget]
         versions = library_versions(scenario.libraries)
         source_sha = scenario.source_sha

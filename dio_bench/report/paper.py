@@ -19,8 +19,7 @@ from typing import Callable, NamedTuple
 import numpy as np
 import pandas as pd
 
-from dio_bench.errors import DioError
-from dio_bench.harness.plan import PAPER_ALPHAS, plan
+from dio_bench.harness.plan import PAPER_ALPHAS, check_budget, plan
 from dio_bench.harness.spec import TrialSpec
 from dio_bench.report import stats
 from dio_bench.report.stats import ALPHA
@@ -59,11 +58,8 @@ def _progress_pack() -> Path:
 
 def paper_plan(budget: str = "full", seeds: int | None = None) -> list[TrialSpec]:
     """Every trial of the paper's experiment under the protocol (deduplicated, seed-major)."""
-    budgets = get(SCENARIOS[0.05]).budgets
-    if budget not in budgets:
-        # the budget names the whole experiment, not one of its families
-        raise DioError(f"unknown budget {budget!r} for the paper's experiment "
-                       f"(choose from {', '.join(budgets)})")
+    # the budget names the whole experiment, not the first of its families that plan() meets
+    check_budget(budget, get(SCENARIOS[0.05]).budgets, "the paper's experiment")
     grid = dict(densities=list(DENSITIES), budget=budget, seeds=seeds)
     specs = plan("gridworld", alphas=PAPER_ALPHAS, methods=["dio"], **grid)
     specs += plan("gridworld", methods=["dio", "penalty", "placebo", "potential", "shield"],
