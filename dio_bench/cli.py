@@ -259,9 +259,8 @@ def cmd_run(args) -> int:
                  taus=args.tau)
     if args.dry_run:
         return _dry_run(specs, args.results, args.export, args.workers)
-    from dio_bench.export import atomic_write
     from dio_bench.harness.executors import run_sweep
-    from dio_bench.report.publish import page
+    from dio_bench.report.publish import page, trials_on_page, write_page
     from dio_bench.store import Store
 
     store = Store(args.results)
@@ -274,7 +273,11 @@ def cmd_run(args) -> int:
     out = Path(args.leaderboards)
     for (name, budget), g in df.groupby(["name", "budget"], sort=True):
         text, _ = page(f"{name} — {budget} budget", g)
-        atomic_write(out / f"{name}.{budget}.md", text)
+        path = out / f"{name}.{budget}.md"
+        if not write_page(path, text, len(g)):
+            print(f"kept {path}: it reports {trials_on_page(path)} trials, this run {len(g)}; "
+                  "write this run's page elsewhere with --leaderboards DIR, or regenerate the "
+                  "page from every trial with `dio-bench leaderboard`", file=sys.stderr)
         print(text)
     if sweep.failed:
         for row in sweep.failed:

@@ -176,3 +176,22 @@ def test_an_arm_with_too_few_pairs_is_undecidable_not_unseparated():
     said = findings(section(rows(5))[1])
     assert said == ["Nothing in this section can be decided: with 5 paired seeds no "
                     "signed-rank p falls below 0.0625."]
+
+
+def test_a_page_of_fewer_trials_does_not_replace_a_larger_one(tmp_path):
+    from dio_bench.report.publish import HEADER, trials_on_page, write_page
+
+    # the head of a page as page() writes it (its provenance names the trial count)
+    whole, few = (f"# g — full budget\n\n{HEADER}\n\n- **seeds**: 2\n- **trials**: {n}\n"
+                  for n in (24, 6))
+    path = tmp_path / "g.full.md"
+    assert trials_on_page(path) is None
+    assert write_page(path, few, 6)
+    assert trials_on_page(path) == 6
+    assert write_page(path, whole, 24)  # a page grows
+    assert trials_on_page(path) == 24
+    assert not write_page(path, few, 6)  # and does not shrink
+    assert path.read_text() == whole
+    # a file of that name that no dio-bench page wrote is not a page to keep
+    path.write_text("- **trials**: 99\n")
+    assert trials_on_page(path) is None and write_page(path, few, 6)

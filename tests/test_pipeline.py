@@ -70,6 +70,12 @@ def test_run_twice_trains_nothing_and_prints_the_same_table(tmp_path, capsys):
     assert f"**CPU kernels**: {cpu_kernels()} (2)" in text
     assert "**trusted rule packs (--trust-rules: may load code)**: none" in text
     assert "dynamic_obstacles.pl (" in text
+    # a run of fewer of the trials prints its own page but leaves the larger one in place
+    assert run(tmp_path, "gridworld-intermediate", "--alphas", "0") == 0
+    third = capsys.readouterr()
+    assert len(table_lines(third.out)) < len(lines)
+    assert f"kept {md}: it reports 2 trials, this run 1;" in third.err
+    assert md.read_text() == text
 
 
 def test_the_protocol_acceptance_run(tmp_path, capsys):

@@ -118,6 +118,38 @@ def completeness(df: pd.DataFrame) -> tuple[int, int] | None:
     return sum(ln.done for ln in lines), sum(ln.planned for ln in lines)
 
 
+#: the provenance is at the top of a page: enough of it to find the trial count
+_PAGE_HEAD = 1 << 16
+
+
+def trials_on_page(path: Path) -> int | None:
+    """The number of trials the page at ``path`` reports (its provenance's ``trials`` line);
+    None where there is no such file, or it is not a page this module wrote."""
+    try:
+        with open(path, encoding="utf-8", errors="replace") as f:
+            head = f.read(_PAGE_HEAD)
+    except OSError:
+        return None
+    if HEADER not in head:
+        return None
+    for line in head.splitlines():
+        if line.startswith("- **trials**: "):
+            value = line.removeprefix("- **trials**: ")
+            return int(value) if value.isdigit() else None
+    return None
+
+
+def write_page(path: Path, text: str, trials: int) -> bool:
+    """Write a page of ``trials`` trials to ``path``, unless a page already there reports more:
+    a run of a few seeds must not shrink a page built from a whole sweep (such as a committed
+    full leaderboard). Returns whether it wrote."""
+    kept = trials_on_page(path)
+    if kept is not None and kept > trials:
+        return False
+    atomic_write(path, text)
+    return True
+
+
 def page(title: str, df: pd.DataFrame) -> tuple[str, pd.DataFrame]:
     """The Markdown page of one scenario and budget, and its cells as a flat table."""
     parts = [f"# {title}", "", HEADER, ""]
