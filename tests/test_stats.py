@@ -76,6 +76,23 @@ def test_signed_rank_test():
     assert np.isnan(signed_rank_p([1.0], [2.0]))
 
 
+# scipy's own test at 13 tied pairs takes seconds (one statistic per sign flip): one draw there
+@pytest.mark.parametrize(("n", "draws"), [(2, 5), (5, 5), (9, 5), (13, 1), (14, 5), (20, 5)])
+def test_signed_rank_p_with_ties_and_zeros_is_scipys(n, draws):
+    """The vectorised permutation test gives scipy.stats.wilcoxon's own p: counts (crashes,
+    successes) tie and zero often at few seeds."""
+    from scipy import stats
+
+    rng = np.random.default_rng(n)
+    for _ in range(draws):
+        a, b = rng.integers(0, 4, size=(2, n)).astype(float)  # ties and zeros, most draws
+        d = a - b
+        if np.all(d == 0):
+            continue
+        expected = stats.wilcoxon(d, zero_method="zsplit", alternative="two-sided").pvalue
+        assert signed_rank_p(a, b) == pytest.approx(expected, rel=1e-12, abs=0), (a, b)
+
+
 @pytest.mark.parametrize("n", [3, 5, 6, 10])
 def test_smallest_p_is_what_n_pairs_of_one_sign_give(n):
     from dio_bench.report.stats import smallest_p

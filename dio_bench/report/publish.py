@@ -87,14 +87,32 @@ LEGEND = ("Cells: interquartile mean over seeds [95% bootstrap CI] n=seeds. Trai
           "against one baseline on one metric.")
 
 
-def full_leaderboard(name: str, df: pd.DataFrame) -> list[Line]:
-    """The plan lines of registered scenario ``name``'s full leaderboard (`none` and
-    :data:`LEADERBOARD_METHODS` at the full budget's weights and seeds), priced from the
-    finished trials in ``df``. Raises :class:`~dio_bench.errors.DioError` where the scenario
-    cannot plan it (e.g. a plugin scenario with no placebo pack)."""
-    from dio_bench.harness.plan import plan
+class FullPlans(dict):
+    """Registered scenarios' full-leaderboard plans (`none` and :data:`LEADERBOARD_METHODS` at
+    the full budget's weights and seeds), each planned once when first asked for: a
+    regeneration asks twice per scenario (its page, the index), and a plan hashes the
+    scenario's sources and rule packs. A scenario that cannot plan it (e.g. a plugin scenario
+    with no placebo pack) maps to its :class:`~dio_bench.errors.DioError`."""
 
-    return estimate(plan(name, budget="full", methods=LEADERBOARD_METHODS), df)
+    def __missing__(self, name: str):
+        from dio_bench.harness.plan import plan
+
+        try:
+            value = plan(name, budget="full", methods=LEADERBOARD_METHODS)
+        except DioError as err:
+            value = err
+        self[name] = value
+        return value
+
+
+def full_leaderboard(name: str, df: pd.DataFrame, plans: FullPlans | None = None) -> list[Line]:
+    """The plan lines of registered scenario ``name``'s full leaderboard, priced from the
+    finished trials in ``df``. Raises :class:`~dio_bench.errors.DioError` where the scenario
+    cannot plan it."""
+    specs = (FullPlans() if plans is None else plans)[name]
+    if isinstance(specs, DioError):
+        raise specs
+    return estimate(specs, df)
 
 
 def leaderboard_command(name: str) -> str:
@@ -102,7 +120,7 @@ def leaderboard_command(name: str) -> str:
     return f"`dio-bench run {name} --budget full --methods {' '.join(LEADERBOARD_METHODS)}`"
 
 
-def completeness(df: pd.DataFrame) -> tuple[int, int] | None:
+def completeness(df: pd.DataFrame, plans: FullPlans | None = None) -> tuple[int, int] | None:
     """How many of its scenario's full-leaderboard trials a page's rows hold, and how many
     the plan has; None where that is not the page's question (another budget, or a setting
     that is not a registered scenario). A page short of its plan is an interim look: a
@@ -112,7 +130,7 @@ def completeness(df: pd.DataFrame) -> tuple[int, int] | None:
     if set(df["budget"]) != {"full"} or df["name"].nunique() != 1 or name not in registry():
         return None
     try:
-        lines = full_leaderboard(name, df)
+        lines = full_leaderboard(name, df, plans)
     except DioError:
         return None
     return sum(ln.done for ln in lines), sum(ln.planned for ln in lines)
@@ -150,11 +168,12 @@ def write_page(path: Path, text: str, trials: int) -> bool:
     return True
 
 
-def page(title: str, df: pd.DataFrame) -> tuple[str, pd.DataFrame]:
+def page(title: str, df: pd.DataFrame,
+         plans: FullPlans | None = None) -> tuple[str, pd.DataFrame]:
     """The Markdown page of one scenario and budget, and its cells as a flat table."""
     parts = [f"# {title}", "", HEADER, ""]
     parts += [f"- **{k}**: {v}" for k, v in provenance(df).items()]
-    full = completeness(df)
+    full = completeness(df, plans)
     interim = full is not None and full[0] < full[1]
     if full is not None:
         done, planned = full
@@ -197,7 +216,7 @@ def page(title: str, df: pd.DataFrame) -> tuple[str, pd.DataFrame]:
     return "\n".join(parts), pd.DataFrame(flat)
 
 
-def coverage(df: pd.DataFrame) -> list[str]:
+def coverage(df: pd.DataFrame, plans: FullPlans | None = None) -> list[str]:
     """What each registered scenario's full leaderboard still needs: its trials done and
     pending, and the time left, priced from the wall times of the finished trials in ``df``
     (the scenarios that cannot finish in a sitting, with the budget they would need)."""
@@ -211,7 +230,7 @@ def coverage(df: pd.DataFrame) -> list[str]:
     left = []
     for name in sorted(registry()):
         try:
-            lines = full_leaderboard(name, df)
+            lines = full_leaderboard(name, df, plans)
         except DioError as err:  # e.g. a plugin scenario with no placebo pack
             out.append(f"| {name} | cannot be planned: {err} | | | | |")
             continue
@@ -237,9 +256,10 @@ def publish(df: pd.DataFrame, out: Path, figures: bool = True) -> list[Path]:
     if df.empty:
         atomic_write(out / "README.md", "\n".join(index + ["", "No finished trials yet."]) + "\n")
         return [out / "README.md"]
+    plans = FullPlans()
     for (name, budget), g in df.groupby(["name", "budget"], sort=True):
         stem = f"{name}.{budget}"
-        text, flat = page(f"{name} — {budget} budget", g)
+        text, flat = page(f"{name} — {budget} budget", g, plans)
         atomic_write(out / f"{stem}.md", text)
         atomic_write(out / f"{stem}.csv", flat.to_csv(index=False, float_format="%.6g",
                                                       lineterminator="\n"))
@@ -255,7 +275,7 @@ def publish(df: pd.DataFrame, out: Path, figures: bool = True) -> list[Path]:
         index.append(f"| {name} | {budget} | {arms} | {len(g)} | [{stem}.md]({stem}.md) | "
                      + " ".join(f"[{p.name.split('.')[-2]}]({p.name})" for p in figs) + " |")
     if (df["budget"] == "full").any():
-        index += ["", *coverage(df)]
+        index += ["", *coverage(df, plans)]
     index += ["", f"- **commits**: {_join(df['commit']) or 'unknown'}",
               f"- **dio-bench version**: {_join(df['version'])}",
               f"- **trials run**: {df['started'].min()} … {df['finished'].max()}"]

@@ -149,6 +149,18 @@ def probability_of_improvement(a: np.ndarray, b: np.ndarray,
     return Estimate(point, lo, hi, int(n))
 
 
+#: up to this many pairs with ties or zeros, scipy's signed-rank test is the exact permutation
+#: test over all 2^n sign flips (2^13 < its 9,999 resamples); beyond, the normal approximation
+EXACT_WITH_TIES = 13
+
+
+def _zsplit_rank_sum(d: np.ndarray, axis: int = -1) -> np.ndarray:
+    """R+ of the signed-rank test with zeros' ranks split half to each side (scipy's
+    ``zero_method="zsplit"``), for a whole batch of sign flips at once."""
+    r = stats.rankdata(np.abs(d), axis=axis)
+    return np.sum((d > 0) * r, axis=axis) + np.sum((d == 0) * r, axis=axis) / 2
+
+
 def signed_rank_p(a: np.ndarray, b: np.ndarray) -> float:
     """Two-sided p-value of the Wilcoxon signed-rank test on the pairs (1 when all tie)."""
     d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
@@ -156,6 +168,12 @@ def signed_rank_p(a: np.ndarray, b: np.ndarray) -> float:
         return np.nan
     if np.all(d == 0):
         return 1.0
+    tied = np.unique(np.abs(d)).size < d.size or bool(np.any(d == 0))
+    if tied and d.size <= EXACT_WITH_TIES:
+        # the test scipy.stats.wilcoxon runs here, with the statistic vectorised: scipy's own
+        # call computes it once per sign flip (0.4 s a test, a third of a page's regeneration)
+        return float(stats.permutation_test((d,), _zsplit_rank_sum, permutation_type="samples",
+                                            vectorized=True, alternative="two-sided").pvalue)
     return float(stats.wilcoxon(d, zero_method="zsplit", alternative="two-sided").pvalue)
 
 
