@@ -260,7 +260,7 @@ def cmd_run(args) -> int:
     if args.dry_run:
         return _dry_run(specs, args.results, args.export, args.workers)
     from dio_bench.harness.executors import run_sweep
-    from dio_bench.report.publish import page, trials_on_page, write_page
+    from dio_bench.report.publish import page, write_page
     from dio_bench.store import Store
 
     store = Store(args.results)
@@ -274,8 +274,9 @@ def cmd_run(args) -> int:
     for (name, budget), g in df.groupby(["name", "budget"], sort=True):
         text, _ = page(f"{name} — {budget} budget", g)
         path = out / f"{name}.{budget}.md"
-        if not write_page(path, text, len(g)):
-            print(f"kept {path}: it reports {trials_on_page(path)} trials, this run {len(g)}; "
+        kept = write_page(path, text, len(g))
+        if kept is not None:
+            print(f"kept {path}: it reports {kept} trials, this run {len(g)}; "
                   "write this run's page elsewhere with --leaderboards DIR, or regenerate the "
                   "page from every trial with `dio-bench leaderboard`", file=sys.stderr)
         print(text)

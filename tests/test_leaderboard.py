@@ -186,12 +186,13 @@ def test_a_page_of_fewer_trials_does_not_replace_a_larger_one(tmp_path):
                   for n in (24, 6))
     path = tmp_path / "g.full.md"
     assert trials_on_page(path) is None
-    assert write_page(path, few, 6)
+    assert write_page(path, few, 6) is None  # written
     assert trials_on_page(path) == 6
-    assert write_page(path, whole, 24)  # a page grows
+    assert write_page(path, whole, 24) is None  # a page grows
     assert trials_on_page(path) == 24
-    assert not write_page(path, few, 6)  # and does not shrink
+    assert write_page(path, few, 6) == 24  # and does not shrink
     assert path.read_text() == whole
     # a file of that name that no dio-bench page wrote is not a page to keep
     path.write_text("- **trials**: 99\n")
-    assert trials_on_page(path) is None and write_page(path, few, 6)
+    assert trials_on_page(path) is None and write_page(path, few, 6) is None
+    assert path.read_text() == few

@@ -157,15 +157,15 @@ def trials_on_page(path: Path) -> int | None:
     return None
 
 
-def write_page(path: Path, text: str, trials: int) -> bool:
+def write_page(path: Path, text: str, trials: int) -> int | None:
     """Write a page of ``trials`` trials to ``path``, unless a page already there reports more:
     a run of a few seeds must not shrink a page built from a whole sweep (such as a committed
-    full leaderboard). Returns whether it wrote."""
+    full leaderboard). Returns the trial count of the page it kept, None where it wrote."""
     kept = trials_on_page(path)
     if kept is not None and kept > trials:
-        return False
+        return kept
     atomic_write(path, text)
-    return True
+    return None
 
 
 def page(title: str, df: pd.DataFrame,
