@@ -25,6 +25,12 @@ LEADERBOARD_METHODS = ("dio", "penalty", "placebo")
 WORKERS = 2
 
 
+def _field(key: str, value: object = "") -> str:
+    """A provenance line of a page (``- **key**: value``); without a value, the prefix that
+    :func:`trials_on_page` reads back."""
+    return f"- **{key}**: {value}"
+
+
 def _join(values) -> str:
     return ", ".join(str(v) for v in sorted({str(v) for v in values if str(v)}))
 
@@ -150,9 +156,10 @@ def trials_on_page(path: Path) -> int | None:
         return None
     if HEADER not in head:
         return None
+    prefix = _field("trials")
     for line in head.splitlines():
-        if line.startswith("- **trials**: "):
-            value = line.removeprefix("- **trials**: ")
+        if line.startswith(prefix):
+            value = line.removeprefix(prefix)
             return int(value) if value.isdigit() else None
     return None
 
@@ -172,13 +179,13 @@ def page(title: str, df: pd.DataFrame,
          plans: FullPlans | None = None) -> tuple[str, pd.DataFrame]:
     """The Markdown page of one scenario and budget, and its cells as a flat table."""
     parts = [f"# {title}", "", HEADER, ""]
-    parts += [f"- **{k}**: {v}" for k, v in provenance(df).items()]
+    parts += [_field(k, v) for k, v in provenance(df).items()]
     full = completeness(df, plans)
     interim = full is not None and full[0] < full[1]
     if full is not None:
         done, planned = full
-        parts.append(f"- **full leaderboard**: {done} of the {planned} trials of "
-                     f"{leaderboard_command(df['name'].iloc[0])}"
+        parts.append(_field("full leaderboard", f"{done} of the {planned} trials of "
+                            f"{leaderboard_command(df['name'].iloc[0])}")
                      + (": an interim look, whose decided comparisons may not hold once the "
                         "rest are run" if interim else " (complete)"))
     parts += ["", LEGEND, ""]
