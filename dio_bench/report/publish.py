@@ -184,10 +184,10 @@ def page(title: str, df: pd.DataFrame,
     interim = full is not None and full[0] < full[1]
     if full is not None:
         done, planned = full
+        status = (": an interim look, whose decided comparisons may not hold once the rest "
+                  "are run" if interim else " (complete)")
         parts.append(_field("full leaderboard", f"{done} of the {planned} trials of "
-                            f"{leaderboard_command(df['name'].iloc[0])}")
-                     + (": an interim look, whose decided comparisons may not hold once the "
-                        "rest are run" if interim else " (complete)"))
+                            f"{leaderboard_command(df['name'].iloc[0])}{status}"))
     parts += ["", LEGEND, ""]
     flat = []
     for key, g in df.groupby(SECTION, sort=True):
