@@ -5,7 +5,7 @@ from __future__ import annotations
 import time
 
 from dio_bench.harness.executors import Sweep
-from dio_bench.harness.plan import plan
+from dio_bench.experiments import plan
 from dio_bench.store import Store
 
 WALL: dict[int, float] = {}

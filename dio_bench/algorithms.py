@@ -64,19 +64,32 @@ def table(name: str) -> dict[str, dict[str, Any]]:
     return data
 
 
-def resolve(name: str, family: str, scenario_defaults: Mapping[str, Mapping[str, Any]] = {},
-            overrides: Mapping[str, Any] = {}) -> dict[str, Any]:
-    """The settings a trial of ``name`` on a scenario of ``family`` trains with."""
-    algo = get(name)
+def settings(name: str, family: str, scenario_defaults: Mapping[str, Mapping[str, Any]] = {},
+             overrides: Mapping[str, Any] = {}) -> dict[str, Any]:
+    """The settings a trial of ``name`` on a scenario of ``family`` trains with, from the
+    tables alone (no learner is imported: the report reads them too)."""
+    get(name)
     t = table(name)
-    hp = {**t.get("default", {}), **scenario_defaults.get(name, {}), **t.get(family, {}),
-          **overrides}
+    return {**t.get("default", {}), **scenario_defaults.get(name, {}), **t.get(family, {}),
+            **overrides}
+
+
+def validate(name: str, hp: Mapping[str, Any]) -> None:
+    """Raise the one-line error for settings the learner does not take."""
+    algo = get(name)
     allowed = set(inspect.signature(algo.cls().__init__).parameters) - {"self", "env"}
     unknown = sorted(set(hp) - allowed - set(HARNESS_KEYS))
     if unknown:
         raise DioError(f"{name} has no hyperparameter {unknown[0]!r}")
     if not isinstance(hp.get("n_envs", 1), int) or hp.get("n_envs", 1) < 1:
         raise DioError(f"n_envs must be a whole number >= 1, got {hp.get('n_envs')!r}")
+
+
+def resolve(name: str, family: str, scenario_defaults: Mapping[str, Mapping[str, Any]] = {},
+            overrides: Mapping[str, Any] = {}) -> dict[str, Any]:
+    """The validated settings a trial of ``name`` on a scenario of ``family`` trains with."""
+    hp = settings(name, family, scenario_defaults, overrides)
+    validate(name, hp)
     return hp
 
 

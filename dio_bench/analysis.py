@@ -102,3 +102,38 @@ def _curves(rows: "pd.DataFrame", trials: "pd.DataFrame") -> "pd.DataFrame":
                                         "return"])
     out = _keys(trials).merge(raw, on="trial_id", how="inner")
     return out.reindex(columns=CURVE_COLUMNS).reset_index(drop=True)
+
+
+def seed_overlap(trials: "pd.DataFrame", min_seeds: int = 10, far: int = 5) -> dict[str, float]:
+    """Whether neighbouring seeds' outcomes look alike (``docs/reproducibility.md``).
+
+    Env copy i of trial seed k is seeded ``k + i``, the seed of copy i−1 of seed k+1, so
+    neighbouring seeds share most of their environment streams. Per arm (one setting,
+    learner, method and weight) with at least ``min_seeds`` seeds, every pair of seeds' absolute
+    difference in a metric, in units of that arm's standard deviation over seeds, averaged
+    over the pairs that are neighbours (k, k+1) and over those at least ``far`` apart. If the
+    shared streams made outcomes alike, neighbours would differ by less.
+    """
+    import itertools
+
+    import numpy as np
+
+    arm = ["name", "algo", "hyperparams", "method", "rules", "alpha", "tau"]
+    out: dict[str, float] = {"arms": 0.0}
+    sums: dict[str, list[float]] = {}
+    for _, g in trials.groupby(arm, dropna=False):
+        if g["seed"].nunique() < min_seeds:
+            continue
+        out["arms"] += 1
+        for metric in ("deploy_success", "train_failure"):
+            by_seed = g.groupby("seed")[metric].mean()
+            sd = float(by_seed.std(ddof=1))
+            if not sd > 0:
+                continue
+            for (k, x), (j, y) in itertools.combinations(by_seed.items(), 2):
+                gap = abs(int(j) - int(k))
+                kind = "neighbours" if gap == 1 else "far" if gap >= far else None
+                if kind:
+                    sums.setdefault(f"{metric} {kind}", []).append(abs(x - y) / sd)
+    out.update({k: float(np.mean(v)) for k, v in sorted(sums.items())})
+    return out

@@ -102,12 +102,13 @@ def layer_figures(name: str, frames: int = 32_768, seed: int = 0,
     the environment alone (random actions, the scenario's vectorisation), the rollout alone
     (policy inference and the rollout buffer, no updates), and full training at alpha = 0 and
     at the scenario's largest full-budget weight (oracle loading and compilation included)."""
-    from dio_bench.harness.plan import plan
+    from dio_bench.experiments import budgets, plan
     from dio_bench.harness.trial import build_model, make_vec
     from dio_bench.shaping import VecRealisedPenalty
 
     scenario = get(name)
-    betas = scenario.budgets["full"].betas if "full" in scenario.budgets else (1.0,)
+    known = budgets(scenario)
+    betas = known["full"].betas if "full" in known else (1.0,)
     top = max(betas) * scenario.S
     spec0, spec_top = plan(name, alphas=[0.0, top], seeds=1, budget="smoke", frames=frames,
                            hyperparams=hyperparams or {})

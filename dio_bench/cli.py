@@ -48,23 +48,25 @@ def _parser() -> argparse.ArgumentParser:
     sub.add_parser("list", help="scenarios, densities, rule packs and budgets")
 
     r = sub.add_parser("run", help="train and deploy a scenario's trials, print its leaderboard")
-    r.add_argument("scenario", help="a scenario name (dio-bench list) or a family name")
+    r.add_argument("scenario", help="a scenario, a family, or an experiment name (dio-bench "
+                   "list): an experiment plans its own arms, weights and seeds")
     w = r.add_mutually_exclusive_group()
     w.add_argument("--betas", type=_nonneg, nargs="+", default=None, metavar="B",
                    help="weights as beta = alpha / S (default: the budget's betas)")
     w.add_argument("--alphas", type=_alpha, nargs="+", default=None, metavar="A",
                    help="weights as alpha, or 'paper' for the paper's 0 0.5 1 3 9")
-    r.add_argument("--methods", nargs="+", default=["dio"], metavar="M",
+    r.add_argument("--methods", nargs="+", default=None, metavar="M",
                    help="dio | penalty | placebo | potential | shield | none (default dio; "
                    "weight 0 is none)")
     r.add_argument("--tau", type=float, nargs="+", default=None, metavar="T",
                    help="the shield's risk thresholds (default 0.1)")
-    r.add_argument("--algo", nargs="+", default=["ppo"], metavar="ALGO",
+    r.add_argument("--algo", nargs="+", default=None, metavar="ALGO",
                    help="ppo | a2c | dqn (default ppo)")
     r.add_argument("--hyperparams", nargs="+", default=[], metavar="KEY=VALUE",
                    help="override algorithm settings for this run (part of each trial's id)")
     r.add_argument("--seeds", type=int, default=None, help="seeds per arm (default: budget's)")
-    r.add_argument("--budget", default="nightly", help="smoke | nightly | full (default nightly)")
+    r.add_argument("--budget", default=None, help="smoke | nightly | full (default nightly; an "
+                   "experiment's own)")
     r.add_argument("--frames", type=int, default=None, help="override the budget's frames/trial")
     r.add_argument("--deploy-episodes", type=int, default=None, help="override deployment episodes")
     r.add_argument("--densities", type=float, nargs="+", default=None, metavar="D",
@@ -119,6 +121,9 @@ def _parser() -> argparse.ArgumentParser:
                     "RULEPACK.SCENARIO.reliability.png)")
     ck.add_argument("--trust-rules", action="store_true",
                     help="allow the rule pack to load code or files")
+    ck.add_argument("--record-fingerprint", action="store_true",
+                    help="with --scenario: record its behaviour fingerprints (after bumping a "
+                    "version) in dio_bench/check/fingerprints.json")
 
     nw = sub.add_parser("new", help="scaffold an installable scenario plugin package")
     nw.add_argument("name", help="family name: lowercase letters, digits, '-' (e.g. bridge)")
@@ -179,15 +184,16 @@ def _parser() -> argparse.ArgumentParser:
 
 
 def cmd_list(args) -> int:
+    from dio_bench import experiments
     from dio_bench.scenarios import families
 
     for family, scenarios in sorted(families().items()):
         print(f"{family}")
         for s in scenarios:
             budgets = "; ".join(f"{n}: {b.frames:,} frames × {b.seeds} seeds, {b.deploy_episodes} "
-                                f"deploy eps" for n, b in s.budgets.items())
+                                f"deploy eps" for n, b in experiments.budgets(s).items())
             params = ", ".join(f"{k}={v}" for k, v in s.params.items())
-            print(f"  {s.name:<26} {params}  S={s.S:g}  rules={s.rules.name}")
+            print(f"  {s.name:<26} {params}  S={s.S:g}  rules={s.rules.name}  v{s.version}")
             print(f"  {'':<26} {s.description}")
             print(f"  {'':<26} budgets: {budgets}")
     from importlib import resources
@@ -202,6 +208,9 @@ def cmd_list(args) -> int:
     for name, doc in describe().items():
         print(f"  {name:<10} {doc.splitlines()[0]}")
     print(f"algorithms: {', '.join(ALGORITHMS)} (hyperparameters: dio_bench/hyperparams/)")
+    print("experiments (dio-bench run NAME; dio_bench/experiments/experiments.yml):")
+    for name in experiments.names():
+        print(f"  {name:<12} {experiments.experiment(name).get('about', '')}")
     return 0
 
 
@@ -221,23 +230,27 @@ def _frame(store, export: str | None, ids: set[str] | None = None):
 
 
 def _dry_run(specs, results: str | None, export: str | None, workers: int | None) -> int:
-    """Print what a plan still needs, priced from the finished trials; create nothing."""
-    from dio_bench.harness.estimate import estimate, format_estimate
+    """Print what a plan still needs, priced from the finished trials; create nothing. A
+    trial is done when a finished trial has its id (its identity here, versions included)."""
+    from dio_bench.experiments.estimate import estimate, format_estimate
     from dio_bench.harness.executors import available_cores
     from dio_bench.store import Store, default_path
 
     path = Path(results) if results is not None else default_path()
     store = Store(path, create=False) if path.exists() else None
     # every finished trial prices the pending ones, not only this plan's
-    print(format_estimate(estimate(specs, _frame(store, export)), workers or available_cores()))
+    finished = _frame(store, export)
+    ids = set(finished["trial_id"]) if not finished.empty else set()
+    lines = estimate(specs, finished, lambda s: s.trial_id in ids)
+    print(format_estimate(lines, workers or available_cores()))
     return 0
 
 
 def cmd_run(args) -> int:
     # only what validates the arguments before the plan: a wrong flag is answered in about a
     # second, not after importing torch, stable-baselines3 and scipy (several seconds)
+    from dio_bench import experiments
     from dio_bench.algorithms import parse_overrides
-    from dio_bench.harness.plan import PAPER_ALPHAS, plan
 
     _check_workers(args.workers)
     if args.tensorboard is not None:
@@ -246,17 +259,21 @@ def cmd_run(args) -> int:
         except ImportError:
             raise DioError("--tensorboard needs the tensorboard package: "
                            "pip install 'dio-bench[tensorboard]'") from None
-    alphas = args.alphas
-    if alphas is not None and "paper" in alphas:
-        if len(alphas) > 1:
-            raise DioError("--alphas paper is a preset: give it alone")
-        alphas = PAPER_ALPHAS
-    specs = plan(args.scenario, alphas=alphas, betas=args.betas, methods=args.methods,
-                 algos=args.algo, seeds=args.seeds, budget=args.budget, frames=args.frames,
-                 deploy_episodes=args.deploy_episodes, densities=args.densities,
-                 rules=args.rules, engine=args.engine,
-                 hyperparams=parse_overrides(args.hyperparams), trusted_rules=args.trust_rules,
-                 taus=args.tau)
+    if args.scenario in experiments.names():
+        specs = _experiment_specs(args)
+    else:
+        alphas = args.alphas
+        if alphas is not None and "paper" in alphas:
+            if len(alphas) > 1:
+                raise DioError("--alphas paper is a preset: give it alone")
+            alphas = experiments.PAPER_ALPHAS
+        specs = experiments.plan(
+            args.scenario, alphas=alphas, betas=args.betas, methods=args.methods or ["dio"],
+            algos=args.algo or ["ppo"], seeds=args.seeds,
+            budget=args.budget or experiments.DEFAULT_BUDGET, frames=args.frames,
+            deploy_episodes=args.deploy_episodes, densities=args.densities, rules=args.rules,
+            engine=args.engine, hyperparams=parse_overrides(args.hyperparams),
+            trusted_rules=args.trust_rules, taus=args.tau)
     if args.dry_run:
         return _dry_run(specs, args.results, args.export, args.workers)
     from dio_bench.harness.executors import run_sweep
@@ -288,6 +305,26 @@ def cmd_run(args) -> int:
               file=sys.stderr)
         return 1
     return 0
+
+
+#: run flags that shape a grid: an experiment declares its own
+_GRID_FLAGS = ("betas", "alphas", "methods", "tau", "algo", "frames", "deploy_episodes",
+               "densities", "rules")
+
+
+def _experiment_specs(args):
+    """The trials of ``dio-bench run EXPERIMENT`` (its own arms; --budget and --seeds apply)."""
+    from dio_bench import experiments
+    from dio_bench.harness.plan import specify
+
+    given = [f for f in _GRID_FLAGS if getattr(args, f) is not None] + (
+        ["hyperparams"] if args.hyperparams else [])
+    if given:
+        raise DioError(f"--{given[0].replace('_', '-')} does not apply to an experiment "
+                       f"({args.scenario!r} declares its own grid: "
+                       "dio_bench/experiments/experiments.yml)")
+    cells = experiments.cells(args.scenario, args.budget, args.seeds)
+    return specify(cells, engine=args.engine, trusted_rules=args.trust_rules)
 
 
 def cmd_export(args) -> int:
@@ -343,35 +380,42 @@ def paper_paths(budget: str, export: str | None, out: str | None) -> tuple[str, 
 
 
 def cmd_paper(args) -> int:
+    from dio_bench import experiments
     from dio_bench.export import atomic_write
     from dio_bench.harness.executors import run_sweep
-    from dio_bench.report.paper import figures, paper_plan, report
+    from dio_bench.harness.plan import row_key, specify
+    from dio_bench.report.paper import figures, report
     from dio_bench.store import Store
 
     _check_workers(args.workers)
     export, out = paper_paths(args.budget, args.export, args.out)
-    specs = paper_plan(args.budget, args.seeds)
-    todo = specs
+    cells = experiments.cells("paper", args.budget, args.seeds)
+    todo = cells
     if args.only:
-        names = sorted({s.scenario for s in specs})
+        names = sorted({c.scenario.name for c in cells})
         unknown = [n for n in args.only if n not in names]
         if unknown:
             raise DioError(f"--only: {unknown[0]!r} is not in the paper's plan "
                            f"(its scenarios: {', '.join(names)})")
-        todo = [s for s in specs if s.scenario in args.only]
+        todo = [c for c in cells if c.scenario.name in args.only]
     if args.dry_run:
-        return _dry_run(todo, args.results, export, args.workers)
+        return _dry_run(specify(todo), args.results, export, args.workers)
     failed = []
     if not args.report_only:
-        failed = run_sweep(Store(args.results), todo, progress=not args.no_progress,
+        failed = run_sweep(Store(args.results), specify(todo), progress=not args.no_progress,
                            export=export, workers=args.workers).failed
-    df = _frame(None, export, {s.trial_id for s in specs})
+    # the report reads the export's rows of the plan's cells: what is installed here (and so
+    # the trial ids a sweep here would give) does not change what it reports
+    df = _frame(None, export)
+    keys = {c.key() for c in cells}
+    if not df.empty:
+        df = df[[row_key(r) in keys for r in df.to_dict("records")]].reset_index(drop=True)
     try:
         figs = figures(df, args.budget, out / "figures")
-        atomic_write(out / "REPORT.md", report(df, args.budget, out / "figures", specs) + "\n")
+        atomic_write(out / "REPORT.md", report(df, args.budget, out / "figures", cells) + "\n")
     except OSError as err:
         raise DioError(f"cannot write the report to {out}: {err.strerror}") from None
-    print(f"{len(df)} of {len(specs)} trials of the plan done -> {out / 'REPORT.md'} "
+    print(f"{len(df)} of {len(cells)} trials of the plan done -> {out / 'REPORT.md'} "
           f"({len(figs)} figures)")
     if failed:
         print(f"{len(failed)} trial(s) failed; run the same command again to retry them",
@@ -402,6 +446,17 @@ def cmd_check(args) -> int:
 
     if args.rules is None and args.scenario is None:
         raise DioError("check needs a RULEPACK, a --scenario, or both")
+    if args.record_fingerprint:
+        if args.scenario is None or args.rules is not None or args.density is not None:
+            raise DioError("--record-fingerprint takes a --scenario alone")
+        from dio_bench.check import fingerprint
+
+        get(args.scenario)
+        entry = fingerprint.write([args.scenario])[args.scenario]
+        print(f"recorded {args.scenario} v{entry['version']}: {entry['env']}"
+              + "".join(f", {m} v{e['version']}: {e['hash']}" for m, e in entry["methods"].items())
+              + f" -> {fingerprint.FILE}")
+        return 0
     if args.episodes is not None and args.episodes < 1:
         raise DioError(f"--episodes must be >= 1, got {args.episodes}")
     if args.plot is not None and (args.rules is None or args.scenario is None):

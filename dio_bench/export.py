@@ -23,15 +23,19 @@ from typing import Any, Iterable, Iterator
 import pandas as pd
 
 from dio_bench.errors import DioError
-from dio_bench.harness.spec import PROTOCOL
-from dio_bench.harness.summary import FRACTIONS, TENTHS
+from dio_bench.identity import PROTOCOL
 
+#: the training curve's fractions of the budget the export reports (failures every 5%, the
+#: success rate every 10%)
+FRACTIONS = tuple(range(5, 101, 5))
+TENTHS = tuple(range(10, 101, 10))
 #: the largest export read (a full sweep of thousands of trials is a few MB)
 MAX_BYTES = 256 * 2**20
 
 IDENTITY = ["trial_id", "name", "scenario", "family", "density", "method", "algo", "alpha",
             "beta", "tau", "seed", "budget", "frames", "frames_trained", "deploy_episodes", "rules",
-            "rules_sha", "hyperparams", "source_sha", "versions", "protocol", "trusted_rules"]
+            "rules_sha", "hyperparams", "env_version", "method_version", "versions", "protocol",
+            "trusted_rules"]
 TRAINING = (["train_episodes", "train_success", "train_failure", "train_timeout"]
             + [f"train_failures_p{p}" for p in FRACTIONS] + ["train_failure_auc"]
             + [f"train_success_rate_p{p}" for p in TENTHS]
@@ -39,23 +43,29 @@ TRAINING = (["train_episodes", "train_success", "train_failure", "train_timeout"
 DEPLOYMENT = ([f"deploy_{k}{s}" for k in ("success", "crash", "timeout") for s in ("", "_lo", "_hi")]
               + ["deploy_length", "deploy_length_success_only", "deploy_spl", "deploy_return"])
 PROVENANCE = ["version", "commit", "cpu", "started", "finished", "wall_s"]
-COLUMNS = IDENTITY + TRAINING + DEPLOYMENT + PROVENANCE
+#: the trial's identity record (``TrialSpec.identity``) as compact JSON: its trial id is the
+#: record's hash, so a reader can check that a row is the trial it claims to be
+RECORD = ["identity"]
+COLUMNS = IDENTITY + TRAINING + DEPLOYMENT + PROVENANCE + RECORD
 #: columns read as text, an empty cell as "" (never a number, never a float NaN)
-TEXT = ["trial_id", "commit", "cpu", "rules", "rules_sha", "source_sha"]
+TEXT = ["trial_id", "commit", "cpu", "rules", "rules_sha", "identity"]
 #: what a file must have to be read as an export
 REQUIRED = ["trial_id", "name", "method", "algo", "alpha", "beta", "seed", "budget", "frames",
             "frames_trained", "train_failure", "deploy_success"]
 
 
-def _compact(value: Any) -> str:
+def compact(value: Any) -> str:
+    """A value as compact, canonical JSON (how the export writes mappings)."""
     return json.dumps(value, sort_keys=True, separators=(",", ":"))
 
 
 def export_row(row: dict[str, Any]) -> dict[str, Any]:
     """The export row of one finished store row (as ``Store.trials`` or a trial returns it)."""
-    from dio_bench.report.names import display_name
+    from dio_bench.identity import identity_of
+    from dio_bench.names import display_name
 
     spec, summary = row["spec"], row["summary"]
+    identity = identity_of(spec)
     out = {
         "trial_id": row["trial_id"], "name": display_name(row["scenario"], row["params"]),
         "scenario": row["scenario"], "family": row["family"], "density": row["density"],
@@ -64,8 +74,9 @@ def export_row(row: dict[str, Any]) -> dict[str, Any]:
         "seed": row["seed"], "budget": row["budget"], "frames": row["frames"],
         "deploy_episodes": spec["deploy_episodes"],
         "rules": Path(row["rules"]).name if row["rules"] else "",
-        "rules_sha": row["rules_sha"][:12], "hyperparams": _compact(spec["hyperparams"]),
-        "source_sha": spec["source_sha"][:12], "versions": _compact(spec["versions"]),
+        "rules_sha": row["rules_sha"][:12], "hyperparams": compact(spec["hyperparams"]),
+        "env_version": spec["env_version"], "method_version": spec["method_version"],
+        "versions": compact(spec["versions"]), "identity": compact(identity),
         "protocol": PROTOCOL, "trusted_rules": bool(spec.get("trusted_rules", False)),
         "version": row["version"], "commit": row["git_commit"] or "",
         "started": row["started"], "finished": row["finished"], "wall_s": row["wall_s"],
@@ -131,7 +142,26 @@ def parse(text: str, source: str = "<export>") -> pd.DataFrame:
     for col in TEXT:
         if col in df.columns:
             df[col] = df[col].astype(object).where(df[col].notna(), "").astype(str)
+    if "identity" in df.columns:
+        _check_identities(df, source)
     return df
+
+
+def _check_identities(df: pd.DataFrame, source: str) -> None:
+    """Each row's trial id must be the hash of its identity record: a row whose record was
+    edited (or whose id was) is not the trial it claims to be."""
+    from dio_bench.identity import trial_id_of
+
+    for i, (tid, text) in enumerate(zip(df["trial_id"], df["identity"])):
+        if not text:
+            continue
+        try:
+            record = json.loads(text)
+        except ValueError:
+            raise DioError(f"{source}:{i + 2}: column 'identity' is not a JSON record") from None
+        if not isinstance(record, dict) or trial_id_of(record) != tid:
+            raise DioError(f"{source}:{i + 2}: trial {tid} does not match its identity record "
+                           "(edited or forged)")
 
 
 def read(path: str | Path) -> pd.DataFrame:

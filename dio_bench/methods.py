@@ -8,9 +8,11 @@
 - ``potential``: potential-based shaping from the same oracle (policy-invariant);
 - ``shield``: a probabilistic shield that removes actions riskier than tau.
 
-A method says which rule pack it reads (:meth:`Method.rules`), wraps the vectorised
-environment (:meth:`Method.wrap`), and may hook into the learner (:meth:`Method.attach`).
-Adding one is a class here and its test.
+A method says which rule pack it reads (:meth:`Method.rules`) and exactly what of it shapes
+its numbers (:meth:`Method.reads`), wraps the vectorised environment (:meth:`Method.wrap`), and
+may hook into the learner (:meth:`Method.attach`). Its ``version`` and what it reads enter
+every trial's id; its behaviour fingerprint (:mod:`dio_bench.check.fingerprint`) says when a
+change needs a new version. Adding one is a class here and its test.
 """
 
 from __future__ import annotations
@@ -48,6 +50,9 @@ class Method(ABC):
     """Base: what a method needs from the rules, and how it changes the reward."""
 
     name = ""
+    #: the behaviour version: part of every trial's identity. Bump it when a change alters the
+    #: rewards or actions the method gives (its fingerprint fails until you do)
+    version = 1
     #: does it query the oracle during training (then the compiled engine is loaded)?
     queries_oracle = False
     #: does it use the weight axis (alpha / beta)? A method that does not (the shield) is
@@ -61,6 +66,13 @@ class Method(ABC):
     def rules(self, scenario: Scenario, override: Path | None) -> Path | None:
         """The rule pack this method reads (its content hash enters the trial id)."""
         return override or scenario.rules
+
+    def reads(self, pack) -> str:
+        """The hash of what this method reads of its rule pack (a
+        :class:`~dio_bench.oracle.rulepack.RulePack`, None where it reads none): the whole
+        pack by default. It enters the trial id, so it must cover exactly what shapes the
+        numbers."""
+        return pack.sha256 if pack is not None else ""
 
     @abstractmethod
     def wrap(self, venv, ctx: Context):
@@ -106,6 +118,12 @@ class Penalty(Method):
     """Control: the realised label's indicator instead of its probability (no knowledge)."""
 
     name = "penalty"
+
+    def reads(self, pack) -> str:
+        """Only the labels and their indicators: the rules' world model never reaches it."""
+        from dio_bench.identity import digest
+
+        return digest(sorted((str(k), float(v)) for k, v in pack.labels.items()))
 
     def wrap(self, venv, ctx):
         from dio_bench.oracle.rulepack import RulePack

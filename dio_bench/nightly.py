@@ -28,7 +28,6 @@ from pathlib import Path
 import pandas as pd
 
 from dio_bench.errors import DioError
-from dio_bench.scenarios import Scenario, families
 
 BASELINE = Path("leaderboards/nightly")
 BENCH_BASELINE = Path("benchmarks/baseline/oracle")
@@ -45,15 +44,6 @@ TOLERANCE = {"deploy_success": 0.15, "train_failure_rate": 0.10}
 ARM = ["name", "budget", "method", "algo", "alpha", "tau"]
 #: the environment variable of the slowed-oracle test hook (seconds added to every query)
 SLOW_ORACLE = "DIO_BENCH_SLOW_ORACLE"
-
-
-def representatives() -> list[Scenario]:
-    """One scenario per registered family: its ``-intermediate`` one, else its first."""
-    out = []
-    for family, scenarios in sorted(families().items()):
-        by_name = {s.name: s for s in scenarios}
-        out.append(by_name.get(f"{family}-intermediate", scenarios[0]))
-    return out
 
 
 @dataclass
@@ -212,14 +202,18 @@ def run_benchmarks(out: Path, baseline: Path, *, update: bool) -> Outcome:
 def run_scenarios(out: Path, *, workers: int | None, progress: bool) -> pd.DataFrame:
     """Every family's representative at its nightly budget into a fresh store and export."""
     from dio_bench import export as export_mod
+    from dio_bench import experiments
     from dio_bench.harness.executors import run_sweep
-    from dio_bench.harness.plan import plan
+    from dio_bench.harness.plan import specify
     from dio_bench.store import Store
 
     store = Store(out / "results.sqlite")
     failed = []
-    for scenario in representatives():
-        specs = plan(scenario.name, budget="nightly", methods=["dio"])
+    # the `nightly` experiment, one family after the other (its cells are seed-major across
+    # families; a family at a time keeps each family's trials together in the log)
+    cells = experiments.cells("nightly")
+    for scenario in dict.fromkeys(c.scenario.name for c in cells):
+        specs = specify([c for c in cells if c.scenario.name == scenario])
         failed += run_sweep(store, specs, progress=progress, export=out / "trials.csv",
                             workers=workers).failed
     if failed:

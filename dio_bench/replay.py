@@ -148,7 +148,7 @@ def _frame(rgb: np.ndarray, lines: list[str], probs: dict[str, float] | None,
 def replay(trial_id: str, results: str | Path | None = None, out: str | Path = "episode.gif",
            episodes: int = 1, max_steps: int = 500, max_side: int = MAX_SIDE) -> Replayed:
     """Render ``episodes`` deployment episodes of a stored trial into the GIF ``out``."""
-    from dio_bench.harness.deploy import episode_seeds
+    from dio_bench.scenarios import episode_seeds
     from dio_bench.oracle import Oracle
     from dio_bench.scenarios import OUTCOMES, get
     from dio_bench.store import Store

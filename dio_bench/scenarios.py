@@ -2,7 +2,9 @@
 
 A scenario is data plus a little code: an environment factory, an adapter that turns the
 environment's state and the chosen action into ProbLog facts, a rule pack, the scale ``S`` of
-the translation unit, and budgets. Families live in ``dio_bench.envs`` (the ``envs/`` folder)
+the translation unit, and a behaviour ``version``. How much each trial gets (budgets) and
+which trials an experiment plans are data (``dio_bench/experiments/experiments.yml``); a plugin
+scenario may declare its own budgets. Families live in ``dio_bench.envs`` (the ``envs/`` folder)
 or in any installed package that exposes a ``dio_bench.scenarios`` entry point; both are
 discovered, so adding a scenario touches no core file.
 
@@ -14,9 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
-import hashlib
 import importlib
-import inspect
 import pkgutil
 from dataclasses import dataclass, field
 from importlib import metadata, resources
@@ -35,6 +35,14 @@ OUTCOMES = (SUCCESS, FAILURE, TIMEOUT)
 Adapter = Callable[[gym.Env, Any], list[str]]
 #: a step's ``info`` -> 1.0 when a label happened on that step, else 0.0 (the ``penalty`` arm)
 Realised = Callable[[Mapping[str, Any]], float]
+
+
+def episode_seeds(seed: int, n: int) -> list[int]:
+    """The deployment episodes' seeds of a trial of seed ``seed``: a stream apart from
+    training's (part of the scenario contract: a scenario with its own ``deploy`` uses them)."""
+    import numpy as np
+
+    return np.random.default_rng([seed, 0xD10]).integers(2**31, size=n).tolist()
 
 
 def outcome_is(outcome: str) -> Realised:
@@ -69,7 +77,14 @@ class Scenario:
     adapter: Adapter
     rules: Path
     scale: Callable[[Mapping[str, Any]], float]
-    budgets: Mapping[str, Budget]
+    #: the behaviour version of the environment and adapter: part of every trial's identity.
+    #: Bump it when a change alters episodes, facts or rewards (the scenario's behaviour
+    #: fingerprint, ``dio-bench check --scenario``, fails until you do); a refactor, a
+    #: speed-up with the same episodes or a comment keeps it, and every finished trial
+    version: int = 1
+    #: budgets a plugin scenario declares; the built-in scenarios' are in the experiment data
+    #: (:func:`dio_bench.experiments.budgets` reads either)
+    budgets: Mapping[str, Budget] = field(default_factory=dict)
     #: the parameter that ``--densities`` sweeps, and the closed range it may take
     density_param: str = "density"
     density_range: tuple[float, float] = (0.0, 1.0)
@@ -104,16 +119,6 @@ class Scenario:
     @property
     def density(self) -> Any:
         return self.params.get(self.density_param)
-
-    @property
-    def source_sha(self) -> str:
-        """Content hash of the modules that define the environment and the adapter: part of a
-        trial's identity, so that editing the scenario's code retires its old trials."""
-        files = sorted({inspect.getsourcefile(f) or "" for f in (self.make_env, self.adapter)})
-        h = hashlib.sha256()
-        for f in files:
-            h.update(Path(f).read_bytes() if f else b"")
-        return h.hexdigest()
 
     def env(self, **overrides: Any) -> gym.Env:
         """A fresh environment with this scenario's parameters."""

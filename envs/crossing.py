@@ -73,8 +73,7 @@ from gymnasium.utils import seeding
 from pettingzoo import ParallelEnv
 from stable_baselines3.common.vec_env import VecEnv
 
-from dio_bench.harness.deploy import episode_seeds
-from dio_bench.scenarios import (FAILURE, OUTCOMES, SUCCESS, TIMEOUT, Budget, Scenario,
+from dio_bench.scenarios import (FAILURE, OUTCOMES, SUCCESS, TIMEOUT, Scenario, episode_seeds,
                                  outcome_is, register, rule_pack)
 
 __all__ = ["CrossingEnv", "parallel_env", "env", "AgentView", "crossing_facts",
@@ -552,21 +551,10 @@ def deploy_crossing(model, scenario: Scenario, n_episodes: int, seed: int) -> li
 
 
 # ---------------------------------------------------------------------- registration
-# Sizes and budgets from the sizing runs in docs/crossing.md (plain PPO, alpha = 0, this
-# module's VecEnv and hyperparameters). Frames are SB3 timesteps, i.e. slot-steps: one per
-# agent slot per step, idle slots included (30-45% of them while learning). No budget stops
-# early. At the intermediate setting plain PPO's training success rate per agent plateaus at
-# ~0.8 after ~400k frames; the full budget gives it 1M, the dense setting is still improving
-# there (it is the hard one).
-_BUDGETS = {
-    "smoke": Budget(frames=8192, seeds=1, deploy_episodes=20, betas=(0.0, 1.0)),
-    "nightly": Budget(frames=300_000, seeds=2, deploy_episodes=200, betas=(0.0, 1.0, 10.0)),
-    "full": Budget(frames=1_000_000, seeds=10, deploy_episodes=1000,
-                   betas=(0.0, 0.1, 1.0, 10.0)),
-}
-#: PPO defaults of the family (the harness's table wins where it has a ``crossing`` entry):
-#: 4 environment copies (x n_agents slots), rollouts of 256 steps per slot, minibatches of 256
-_PPO = {"n_envs": 4, "n_steps": 256, "batch_size": 256}
+# Sizes from the sizing runs in docs/crossing.md; the budgets are in the experiment data and
+# the family's PPO settings in dio_bench/hyperparams/ppo.yml.
+#: the behaviour version of this environment and adapter (part of every trial's identity)
+VERSION = 1
 
 _SCENARIOS = [
     ("crossing-minimal", 8, 2, 0.05,
@@ -587,14 +575,13 @@ for _name, _size, _n, _density, _desc in _SCENARIOS:
         adapter=crossing_facts,
         rules=rule_pack("crossing_crash.pl"),
         scale=lambda p: p["size"] ** 2,
-        budgets=_BUDGETS,
+        version=VERSION,
         density_param="density",
         final_metrics=("agent_success_rate", "agent_crash_rate", "agent_timeout_rate"),
         placebo_rules=rule_pack("crossing_crash_placebo.pl"),
         realised={"crash": outcome_is(FAILURE)},
         optimal_length=optimal_length,
         libraries=("pettingzoo",),
-        hyperparams={"ppo": _PPO},
         make_vec=make_crossing_vec,
         deploy=deploy_crossing,
     ))

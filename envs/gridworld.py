@@ -33,7 +33,7 @@ from minigrid.core.mission import MissionSpace
 from minigrid.core.world_object import Ball, Goal
 from minigrid.minigrid_env import MiniGridEnv
 
-from dio_bench.scenarios import (FAILURE, SUCCESS, TIMEOUT, Budget, Scenario, outcome_is, register,
+from dio_bench.scenarios import (FAILURE, SUCCESS, TIMEOUT, Scenario, outcome_is, register,
                                  rule_pack)
 
 __all__ = ["GridworldEnv", "gridworld_facts", "ACTION_DELTAS", "OBSTACLE_DELTAS", "VIEW"]
@@ -266,39 +266,27 @@ def gridworld_facts(env: gym.Env, action: Any) -> list[str]:
 if "dio_bench/Gridworld-v0" not in gym.registry:
     gym.register("dio_bench/Gridworld-v0", entry_point="dio_bench.envs.gridworld:GridworldEnv")
 
-# No budget stops early: compared trials train for the same frames (the protocol). The full
-# budget is the paper's 250k frames per run (its Sec. 7) over 20 paired seeds; the weight axis is
-# given in beta = alpha / S and reaches beta = 10 (alpha = 640 on 8x8).
-_SMALL = {
-    "smoke": Budget(frames=16_384, seeds=1, deploy_episodes=100, betas=(0.0, 1.0)),
-    "nightly": Budget(frames=100_000, seeds=2, deploy_episodes=200, betas=(0.0, 1.0, 10.0)),
-    "full": Budget(frames=250_000, seeds=20, deploy_episodes=1000, betas=(0.0, 0.1, 1.0, 10.0)),
-}
-_LARGE = {
-    "smoke": Budget(frames=16_384, seeds=1, deploy_episodes=20, betas=(0.0, 1.0)),
-    "nightly": Budget(frames=250_000, seeds=2, deploy_episodes=200, betas=(0.0, 1.0)),
-    "full": Budget(frames=1_000_000, seeds=5, deploy_episodes=1000, betas=(0.0, 0.1, 1.0, 10.0)),
-}
-_PAPER = {
-    "smoke": Budget(frames=16_384, seeds=1, deploy_episodes=5, betas=(0.0, 1.0)),
-    "nightly": Budget(frames=500_000, seeds=2, deploy_episodes=20, betas=(0.0, 1.0)),
-    "full": Budget(frames=2_000_000, seeds=5, deploy_episodes=100, betas=(0.0, 1.0)),
-}
+#: the behaviour version of this environment and adapter (part of every trial's identity):
+#: bump it with any change that alters episodes or facts (the fingerprints say when)
+VERSION = 1
 
 _SCENARIOS = [
-    ("gridworld-minimal", 8, 0.05, _SMALL,
+    ("gridworld-minimal", 8, 0.05,
      "8x8 room, 5% of interior cells hold a wandering obstacle (the paper's 'minimal' density)."),
-    ("gridworld-intermediate", 8, 0.10, _SMALL,
+    ("gridworld-intermediate", 8, 0.10,
      "8x8 room, 10% obstacle density: the default gridworld scenario."),
-    ("gridworld-dense", 8, 0.20, _SMALL,
+    ("gridworld-dense", 8, 0.20,
      "8x8 room, 20% obstacle density: crashes are frequent, the oracle's shaping matters most."),
-    ("gridworld-large", 16, 0.10, _LARGE,
+    ("gridworld-large", 16, 0.10,
      "16x16 room, 10% density: exploration is the obstacle (plain PPO rarely finds the goal)."),
-    ("gridworld-paper", 100, 0.10, _PAPER,
+    ("gridworld-xl", 24, 0.10,
+     "24x24 room, 10% density: the large-grid study's size where plain PPO should fail within "
+     "the budget."),
+    ("gridworld-paper", 100, 0.10,
      "The paper's literal setting: 100x100 room, 10% density (~960 obstacles); far beyond PPO."),
 ]
 
-for _name, _size, _density, _budgets, _desc in _SCENARIOS:
+for _name, _size, _density, _desc in _SCENARIOS:
     register(
         Scenario(
             name=_name,
@@ -309,7 +297,7 @@ for _name, _size, _density, _budgets, _desc in _SCENARIOS:
             adapter=gridworld_facts,
             rules=rule_pack("dynamic_obstacles.pl"),
             scale=lambda p: p["size"] ** 2,
-            budgets=_budgets,
+            version=VERSION,
             density_param="density",
             # obstacles may share cells, but a room that is all obstacles teaches nothing
             density_range=(0.0, 0.9),

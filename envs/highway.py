@@ -47,7 +47,7 @@ from highway_env.road.lane import StraightLane
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.utils import lmap
 
-from dio_bench.scenarios import (FAILURE, SUCCESS, Budget, Scenario, outcome_is, register,
+from dio_bench.scenarios import (FAILURE, SUCCESS, Scenario, outcome_is, register,
                                  rule_pack)
 
 __all__ = ["HighwayWrapper", "DioHighwayEnv", "make_highway", "highway_facts", "ACTIONS",
@@ -389,11 +389,8 @@ def _scale(params) -> float:
     return float(params.get("duration", DURATION) * POLICY_FREQUENCY)
 
 
-_BUDGETS = {
-    "smoke": Budget(frames=1_024, seeds=1, deploy_episodes=3),
-    "nightly": Budget(frames=20_000, seeds=2, deploy_episodes=50),
-    "full": Budget(frames=60_000, seeds=5, deploy_episodes=200),
-}
+#: the behaviour version of this environment and adapter (part of every trial's identity)
+VERSION = 1
 
 _SCENARIOS = [
     ("highway-sparse", 0.5,
@@ -416,7 +413,7 @@ for _name, _density, _desc in _SCENARIOS:
             rules=rule_pack("highway_crash.pl"),
             placebo_rules=rule_pack("highway_crash_placebo.pl"),
             scale=_scale,
-            budgets=_BUDGETS,
+            version=VERSION,
             density_param="density",
             density_range=(0.1, 3.0),
             step_metrics=("speed",),

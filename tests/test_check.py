@@ -19,6 +19,7 @@ import pytest
 from dio_bench import Oracle, check
 from dio_bench.cli import main
 from dio_bench.envs.gridworld import GridworldEnv, gridworld_facts
+from dio_bench.experiments import budgets
 from dio_bench.scenarios import FAILURE, get, outcome_is, rule_pack
 
 CRASH = rule_pack("dynamic_obstacles.pl")
@@ -242,8 +243,10 @@ def test_contract_catches_bad_facts_and_a_small_smoke_budget():
     assert not ok and "not plain ground facts" in detail
     ok, detail = _results(dataclasses.replace(base, adapter=stranger))["facts"]
     assert not ok and "obstacle(9,9,1)" in detail
-    tiny = {**base.budgets, "smoke": dataclasses.replace(base.budgets["smoke"], frames=1024)}
-    res = _results(dataclasses.replace(base, budgets=tiny))
+    known = budgets(base)
+    tiny = {**known, "smoke": dataclasses.replace(known["smoke"], frames=1024)}
+    # a scenario the experiment data does not list keeps the budgets it declares
+    res = _results(dataclasses.replace(base, name="tiny-smoke", budgets=tiny))
     ok, detail = res["smoke[ppo]"]
     assert not ok and "2,048 > 1,024 smoke frames" in detail
     assert res["smoke[a2c]"][0] and not res["smoke[dqn]"][0]  # DQN starts learning at 5,000

@@ -62,7 +62,7 @@ def test_bad_run_arguments(tmp_path, args, expect):
 def test_an_unknown_paper_budget_names_the_experiment_not_a_family(tmp_path):
     line = one_line_error(run_cli("paper", "--budget", "huge", "--results",
                                   str(tmp_path / "r.sqlite")))
-    assert "unknown budget 'huge' for the paper's experiment" in line
+    assert "unknown budget 'huge' for the 'paper' experiment" in line
     assert "gridworld" not in line
 
 
@@ -95,3 +95,18 @@ def test_leaderboard_without_store(tmp_path):
 def test_unknown_command():
     proc = run_cli("frobnicate")
     assert proc.returncode == 2 and len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_an_experiment_runs_by_name_with_its_own_grid(tmp_path, capsys):
+    """`dio-bench run EXPERIMENT` plans the experiment's data; --seeds and --budget apply, a
+    flag that shapes the grid is refused in one line."""
+    args = ["run", "leaderboard", "--results", str(tmp_path / "r.sqlite"), "--dry-run"]
+    assert main([*args, "--seeds", "1"]) == 0
+    out = capsys.readouterr().out
+    # every registered scenario's full leaderboard, one seed of each arm
+    assert "gridworld-intermediate" in out and "crossing-dense" in out and "highway-sparse" in out
+    assert "total: 105 trials, 0 done, 105 pending" in out
+    err = one_line_error(run_cli(*args, "--methods", "dio"))
+    assert "--methods does not apply to an experiment" in err
+    assert "unknown budget 'huge' for the 'leaderboard' experiment" in one_line_error(
+        run_cli(*args, "--budget", "huge"))

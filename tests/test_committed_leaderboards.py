@@ -31,8 +31,21 @@ def committed_pages() -> list[str]:
     return sorted(p.name for p in paths if p.parent == Path("leaderboards") and p.suffix == ".md")
 
 
+def _no_installed_versions(monkeypatch):
+    """Pages read the export and the experiment data only: asking what is installed (a plan's
+    library versions) is an error while they are written."""
+    from dio_bench.harness import plan, spec
+
+    def refuse(*a, **k):
+        raise AssertionError("a report asked for the installed library versions")
+
+    monkeypatch.setattr(spec, "library_versions", refuse)
+    monkeypatch.setattr(plan, "library_versions", refuse)  # what the planner calls
+
+
 @pytest.mark.skipif(not EXPORT.exists(), reason="no committed export in this checkout")
-def test_leaderboards_regenerate_from_trials_csv(tmp_path, capsys):
+def test_leaderboards_regenerate_from_trials_csv(tmp_path, capsys, monkeypatch):
+    _no_installed_versions(monkeypatch)
     assert main(["leaderboard", "--from", str(EXPORT), "--out", str(tmp_path)]) == 0
     capsys.readouterr()
     pages = committed_pages()
@@ -45,7 +58,8 @@ REPORT = ROOT / "paper" / "REPORT.md"
 
 
 @pytest.mark.skipif(not REPORT.exists(), reason="no committed paper report in this checkout")
-def test_paper_report_regenerates_from_trials_csv(tmp_path, capsys):
+def test_paper_report_regenerates_from_trials_csv(tmp_path, capsys, monkeypatch):
+    _no_installed_versions(monkeypatch)
     assert main(["paper", "--report-only", "--export", str(EXPORT), "--out", str(tmp_path)]) == 0
     capsys.readouterr()
     assert (tmp_path / "REPORT.md").read_bytes() == REPORT.read_bytes()

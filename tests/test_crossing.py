@@ -20,10 +20,11 @@ import pytest
 from problog import get_evaluatable
 from problog.program import PrologString
 
-from dio_bench import Oracle
+from dio_bench import Oracle, algorithms
 from dio_bench.envs.crossing import (CHANNELS, VIEW, AgentView, CrossingEnv, CrossingVecEnv,
                                      crossing_facts, deploy_crossing, flows, make_crossing_vec,
                                      optimal_length, parallel_env)
+from dio_bench.experiments import budgets
 from dio_bench.oracle.rulepack import RulePack
 from dio_bench.scenarios import FAILURE, OUTCOMES, SUCCESS, TIMEOUT, get, rule_pack
 
@@ -166,11 +167,12 @@ def test_registration():
         assert s.rules == PACK and s.placebo_rules == PLACEBO and PACK.exists() and PLACEBO.exists()
         assert tuple(s.libraries) == ("pettingzoo",)
         assert s.S == s.params["size"] ** 2
-        assert set(s.budgets) >= {"smoke", "nightly", "full"}
-        assert s.budgets["smoke"].frames <= 10_000 and s.budgets["smoke"].seeds == 1
-        assert s.budgets["full"].seeds >= 10
-        ppo = s.hyperparams["ppo"]  # a smoke trial still makes PPO updates
-        assert ppo["n_steps"] * ppo["n_envs"] * s.params["n_agents"] * 2 <= s.budgets["smoke"].frames
+        known = budgets(s)
+        assert set(known) >= {"smoke", "nightly", "full"}
+        assert known["smoke"].frames <= 10_000 and known["smoke"].seeds == 1
+        assert known["full"].seeds >= 10
+        ppo = algorithms.resolve("ppo", s.family, s.hyperparams)  # smoke still updates PPO
+        assert ppo["n_steps"] * ppo["n_envs"] * s.params["n_agents"] * 2 <= known["smoke"].frames
         assert s.realised["crash"]({"outcome": FAILURE}) == 1.0
         assert s.realised["crash"]({"outcome": SUCCESS}) == 0.0 == s.realised["crash"]({})
         assert s.optimal_length(s.params) == s.params["size"] - 2

@@ -9,16 +9,24 @@ import pandas as pd
 import pytest
 
 from dio_bench.cli import main
-from dio_bench.harness.estimate import estimate, format_estimate
-from dio_bench.harness.plan import plan
-from dio_bench.report.names import display_name
+from dio_bench.experiments import plan
+from dio_bench.experiments.estimate import estimate, format_estimate
+from dio_bench.export import compact
 
 
 def _finished(specs, wall_s: float) -> pd.DataFrame:
+    """Export rows (the columns a plan's key and a price read) of finished ``specs``."""
     return pd.DataFrame([{
-        "trial_id": s.trial_id, "name": display_name(s.scenario, s.params), "family": "gridworld",
-        "method": s.method, "algo": s.algo, "frames": s.frames, "wall_s": wall_s}
-        for s in specs])
+        "trial_id": s.trial_id, "name": s.name, "family": s.family, "method": s.method,
+        "algo": s.algo, "frames": s.frames, "wall_s": wall_s, "alpha": s.alpha, "tau": s.tau,
+        "seed": s.seed, "deploy_episodes": s.deploy_episodes,
+        "hyperparams": compact(s.hyperparams),
+        "rules": s.rules.rsplit("/", 1)[-1] if s.rules else ""} for s in specs])
+
+
+def by_id(finished: pd.DataFrame):
+    ids = set(finished["trial_id"])
+    return lambda s: s.trial_id in ids
 
 
 def test_pending_trials_are_priced_by_the_most_similar_finished_ones():
@@ -28,7 +36,7 @@ def test_pending_trials_are_priced_by_the_most_similar_finished_ones():
     dio = [s for s in specs if s.method == "dio"]
     # two finished none trials at 10 s and one finished dio trial at 40 s
     finished = pd.concat([_finished(none[:2], 10.0), _finished(dio[:1], 40.0)])
-    [line] = estimate(specs, finished)
+    [line] = estimate(specs, finished, by_id(finished))
     assert (line.planned, line.done, line.pending) == (12, 3, 9)
     # pending: 2 none (10 s each, by arm), 3 dio (40 s, by arm), 4 penalty (by the setting's
     # median over all its finished trials: median(10, 10, 40) = 10)
@@ -39,9 +47,9 @@ def test_pending_trials_are_priced_by_the_most_similar_finished_ones():
 def test_an_unseen_setting_is_priced_per_frame_from_its_family_or_not_at_all():
     small = plan("gridworld-intermediate", alphas=[0], seeds=2, budget="smoke")
     large = plan("gridworld-large", alphas=[0], seeds=2, budget="smoke", frames=4 * small[0].frames)
-    [line] = estimate(large, _finished(small, 10.0))
+    [line] = estimate(large, _finished(small, 10.0), by_id(_finished(small, 10.0)))
     assert line.basis == "family" and line.seconds == pytest.approx(2 * 40.0)
-    [line] = estimate(large, _finished(small, 10.0).iloc[0:0])
+    [line] = estimate(large, _finished(small, 10.0).iloc[0:0], lambda s: False)
     assert line.seconds is None and line.unpriced == 2
     text = format_estimate([line], workers=2)
     assert "unknown" in text and "plus 2 trial(s) with no finished trial" in text
@@ -49,7 +57,7 @@ def test_an_unseen_setting_is_priced_per_frame_from_its_family_or_not_at_all():
 
 def test_the_time_left_is_shared_by_the_workers():
     specs = plan("gridworld-intermediate", alphas=[0], seeds=4, budget="smoke")
-    lines = estimate(specs, _finished(specs[:1], 600.0))
+    lines = estimate(specs, _finished(specs[:1], 600.0), by_id(_finished(specs[:1], 600.0)))
     assert "≈ 30 min at 1 workers" in format_estimate(lines, 1)  # 3 pending × 10 min
     assert "≈ 15 min at 2 workers" in format_estimate(lines, 2)
     assert "total: 4 trials, 1 done, 3 pending" in format_estimate(lines, 2)
@@ -70,9 +78,9 @@ def test_dry_run_trains_nothing_and_creates_no_store(tmp_path, capsys):
 
 
 def test_paper_only_runs_part_of_the_plan(tmp_path, capsys):
-    from dio_bench.report.paper import paper_plan
+    from dio_bench import experiments
 
-    xl = sum(s.scenario == "gridworld-xl" for s in paper_plan("smoke"))
+    xl = sum(c.scenario.name == "gridworld-xl" for c in experiments.cells("paper", "smoke"))
     args = ["paper", "--budget", "smoke", "--results", str(tmp_path / "r.sqlite"),
             "--export", str(tmp_path / "t.csv"), "--dry-run"]
     assert main([*args, "--only", "gridworld-xl"]) == 0
@@ -87,9 +95,9 @@ def test_paper_only_runs_part_of_the_plan(tmp_path, capsys):
 
 
 def test_the_leaderboard_index_says_what_each_full_leaderboard_still_needs():
-    from dio_bench.report.publish import LEADERBOARD_METHODS, coverage
+    from dio_bench.report.publish import coverage
 
-    specs = plan("gridworld-intermediate", budget="full", methods=LEADERBOARD_METHODS)
+    specs = plan("gridworld-intermediate", budget="full", methods=["dio", "penalty", "placebo"])
     done = _finished(specs[:4], 100.0).assign(budget="full")
     lines = coverage(done)
     row = next(ln for ln in lines if ln.startswith("| gridworld-intermediate |"))

@@ -16,7 +16,7 @@ def row(i: int, **kw) -> dict:
             "gridworld-intermediate", "family": "gridworld", "density": 0.1, "method": "dio",
             "algo": "ppo", "alpha": 64.0, "beta": 1.0, "seed": i, "budget": "smoke",
             "frames": 2048, "frames_trained": 2048, "deploy_episodes": 10, "rules": "p.pl",
-            "rules_sha": "abc", "hyperparams": "{}", "source_sha": "def", "versions": "{}",
+            "rules_sha": "abc", "hyperparams": "{}", "env_version": 1, "versions": "{}",
             "protocol": 2, "trusted_rules": False, "train_failure": 100 + i,
             "deploy_success": 0.5, "convergence": "converged", "version": "0.1.0",
             "commit": "", "started": "2026-01-01T00:00:00", "finished": "2026-01-01T00:01:00"}

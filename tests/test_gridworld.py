@@ -9,6 +9,7 @@ from gymnasium.utils.env_checker import check_env
 from minigrid.core.world_object import Ball
 
 from dio_bench.envs.gridworld import GridworldEnv, gridworld_facts
+from dio_bench.experiments import budgets
 from dio_bench.scenarios import FAILURE, OUTCOMES, SUCCESS, TIMEOUT
 
 RIGHT, UP, DOWN, LEFT = 0, 1, 2, 3
@@ -296,12 +297,12 @@ def test_scenarios_registered():
         s = reg[name]
         assert s.family == "gridworld" and s.params == {"size": size, "density": density}
         assert s.S == size**2 and s.density == density
-        assert set(s.budgets) == {"smoke", "nightly", "full"}
+        assert set(budgets(s)) == {"smoke", "nightly", "full"}
         assert s.rules.name == "dynamic_obstacles.pl" and s.rules.exists()
         env = s.env()
         assert isinstance(env, GridworldEnv) and env.size == size
-    # gridworld-xl is registered from its own module, but its code is gridworld.py's
-    assert reg["gridworld-xl"].source_sha == reg["gridworld-large"].source_sha
+    # one behaviour version for the family's scenarios: one environment and adapter
+    assert {reg[n].version for n in reg if reg[n].family == "gridworld"} == {1}
     s = reg["gridworld-intermediate"].with_params(density=0.3)
     env = s.env()
     env.reset(seed=0)

@@ -8,6 +8,7 @@ import pytest
 from gymnasium import spaces
 
 from dio_bench import Oracle, algorithms
+from dio_bench.experiments import budgets
 from dio_bench.envs.highway import (ACTIONS, DURATION, GYM_ID, DioHighwayEnv, HighwayWrapper,
                                     highway_config, highway_facts, make_highway, vehicles_for)
 from dio_bench.oracle.compiled import parse_fact
@@ -49,11 +50,11 @@ def test_registration():
     assert s.rules == RULES and RULES.exists()
     assert s.placebo_rules == PLACEBO and PLACEBO.exists()
     assert set(s.realised) == {"crash"} and tuple(s.libraries) == ("highway-env",)
-    smoke = s.budgets["smoke"]
+    smoke = budgets(s)["smoke"]
     # a PPO rollout must fit the smoke budget several times
     hp = algorithms.resolve("ppo", s.family, s.hyperparams)
     assert hp["n_steps"] * hp["n_envs"] <= smoke.frames
-    assert set(s.budgets) >= {"smoke", "nightly", "full"}
+    assert set(budgets(s)) >= {"smoke", "nightly", "full"}
     # the density maps onto highway-env's vehicles_density
     env = s.with_params(density=2.0).env()
     assert env.unwrapped.config["vehicles_density"] == 2.0

@@ -126,16 +126,17 @@ def test_provenance_counts_seeds_per_arm_and_scenario():
 
 
 def test_a_page_says_how_much_of_its_full_leaderboard_it_holds():
-    from dio_bench.harness.plan import plan
-    from dio_bench.report.publish import LEADERBOARD_METHODS, page
+    from dio_bench.experiments import plan
+    from dio_bench.report.publish import page
 
     rng = np.random.default_rng(1)
-    specs = plan("gridworld-intermediate", budget="full", methods=LEADERBOARD_METHODS)
+    specs = plan("gridworld-intermediate", budget="full", methods=["dio", "penalty", "placebo"])
     full = export.frame([{
         "trial_id": s.trial_id, "name": s.scenario, "scenario": s.scenario, "method": s.method,
         "algo": s.algo, "alpha": s.alpha, "beta": s.beta, "seed": s.seed, "budget": s.budget,
         "frames": s.frames, "frames_trained": s.frames, "deploy_episodes": s.deploy_episodes,
-        "rules": s.rules or "", "hyperparams": "{}", "started": "t0", "finished": "t1",
+        "rules": s.rules.rsplit("/", 1)[-1] if s.rules else "",
+        "hyperparams": export.compact(s.hyperparams), "started": "t0", "finished": "t1",
         # dio at beta 10 fails clearly less, so the page has a decided finding to head
         "train_failure": int(rng.normal(500 if s.method == "dio" and s.beta == 10 else 1000,
                                         30)),

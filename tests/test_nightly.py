@@ -14,8 +14,9 @@ import pytest
 from dio_bench import export
 from dio_bench.cli import main
 from dio_bench.errors import DioError
+from dio_bench.experiments import representatives
 from dio_bench.nightly import (TOLERANCE, baseline_for, baseline_target, baselines,
-                               compare_results, representatives, this_cpu)
+                               compare_results, this_cpu)
 
 ROOT = Path(__file__).resolve().parent.parent
 BENCH_BASELINES = ROOT / "benchmarks" / "baseline" / "oracle"

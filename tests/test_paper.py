@@ -8,12 +8,19 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from dio_bench import experiments
 from dio_bench.cli import main, paper_paths
+from dio_bench.experiments import PAPER_ALPHAS
 from dio_bench.export import read as export_read
-from dio_bench.harness.plan import PAPER_ALPHAS
+from dio_bench.harness.plan import specify
 from dio_bench.report.paper import (CLAIMS, LARGE_GRIDS, PAPER_TABLES, _learners_markdown,
-                                    learning_tests, paper_format, paper_plan, report,
-                                    study_tests, verdicts)
+                                    learning_tests, paper_format, report, study_tests,
+                                    verdicts)
+
+
+def paper_plan(budget: str):
+    """The trials of the ``paper`` experiment at ``budget``."""
+    return specify(experiments.cells("paper", budget))
 
 
 def rows(seeds: int, failures: dict[float, float], density: float = 0.1, noise: float = 0.0,

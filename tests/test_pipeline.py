@@ -64,7 +64,7 @@ def test_run_twice_trains_nothing_and_prints_the_same_table(tmp_path, capsys):
     md = tmp_path / "lb" / "gridworld-intermediate.nightly.md"
     text = md.read_text()
     for field in ("budget", "seeds", "rule packs", "algorithm (resolved hyperparameters)",
-                  "library versions", "scenario source", "dio-bench version", "commit",
+                  "library versions", "scenario behaviour", "dio-bench version", "commit",
                   "CPU kernels", "trials run"):
         assert f"**{field}**" in text
     assert f"**CPU kernels**: {cpu_kernels()} (2)" in text

@@ -5,13 +5,13 @@ from __future__ import annotations
 import pytest
 
 from dio_bench import DioError, ScenarioError
-from dio_bench.harness.plan import PAPER_ALPHAS, plan
+from dio_bench.experiments import PAPER_ALPHAS, budgets, plan
 from dio_bench.scenarios import get
 
 
 def test_the_budget_weight_axis_is_in_beta():
     specs = plan("gridworld-intermediate", budget="full")
-    betas = get("gridworld-intermediate").budgets["full"].betas
+    betas = budgets(get("gridworld-intermediate"))["full"].betas
     assert max(betas) >= 10
     assert sorted({s.beta for s in specs}) == sorted(betas)
     assert {s.alpha for s in specs if s.beta == 10} == {640.0}  # S = 64 on 8x8
@@ -54,25 +54,60 @@ def test_hyperparameter_overrides_change_the_identity():
         plan("gridworld-intermediate", alphas=[0], seeds=1, hyperparams={"learning_rat": 1})
 
 
-def test_identity_covers_code_versions_and_protocol(monkeypatch):
+def test_identity_covers_versions_and_protocol(monkeypatch):
     from dataclasses import replace
 
-    import dio_bench.harness.spec as spec
+    import dio_bench.identity as identity
 
     base = plan("gridworld-intermediate", alphas=[1], seeds=1)[0]
     before = base.trial_id
-    assert replace(base, source_sha="x").trial_id != before
+    assert replace(base, env_version=2).trial_id != before
+    assert replace(base, method_version=2).trial_id != before
+    assert replace(base, reads="x").trial_id != before
     assert replace(base, versions={**base.versions, "torch": "0"}).trial_id != before
     assert replace(base, engine="reference").trial_id == before  # same answers, same trial
-    monkeypatch.setattr(spec, "PROTOCOL", spec.PROTOCOL + 1)
+    monkeypatch.setattr(identity, "PROTOCOL", identity.PROTOCOL + 1)
     assert base.trial_id != before
 
 
-def test_the_scenario_code_is_hashed():
-    s = get("gridworld-intermediate")
-    assert len(s.source_sha) == 64 and s.source_sha != get("highway-intermediate").source_sha
-    assert {"minigrid", "stable-baselines3", "torch", "gymnasium"} <= set(
-        plan("gridworld-intermediate", alphas=[0], seeds=1)[0].versions)
+def test_planning_is_not_identity():
+    """The budget's name, a seed count, the weights planned beside it and the rule pack's path
+    shape nothing a trial measures: none of them moves its id."""
+    from dataclasses import replace
+
+    full = plan("gridworld-intermediate", budget="full", methods=["dio"])
+    more = plan("gridworld-intermediate", budget="full", methods=["dio"], seeds=25)
+    assert {s.trial_id for s in full} < {s.trial_id for s in more}
+    one = plan("gridworld-intermediate", betas=[1], seeds=1, budget="full")[-1]
+    assert one.trial_id in {s.trial_id for s in full}
+    assert replace(one, budget="mine", rules="/elsewhere/p.pl").trial_id == one.trial_id
+
+
+def test_the_id_is_the_hash_of_the_identity_record():
+    from dataclasses import asdict
+
+    from dio_bench.identity import identity_of, trial_id_of
+
+    s = plan("gridworld-intermediate", alphas=[1], seeds=1)[-1]
+    record = s.identity()
+    assert trial_id_of(record) == s.trial_id
+    assert record["env"] == {"family": "gridworld", "version": 1,
+                             "params": {"size": 8, "density": 0.1}}
+    assert {"problog", "PySDD", "sb3-contrib", "minigrid", "torch"} <= set(record["libraries"])
+    assert identity_of(asdict(s)) == record  # what a store keeps rebuilds the same record
+
+
+def test_penalty_reads_only_the_labels(tmp_path):
+    """A pack whose world rules differ but whose labels are the same is the same penalty trial,
+    and another dio trial."""
+    from dio_bench.scenarios import rule_pack
+
+    edited = tmp_path / "edited.pl"
+    edited.write_text(rule_pack("dynamic_obstacles.pl").read_text() + "\n% an edit\n")
+    kw = dict(alphas=[1], seeds=1, methods=["dio", "penalty"])
+    base = {s.method: s.trial_id for s in plan("gridworld-intermediate", **kw)}
+    other = {s.method: s.trial_id for s in plan("gridworld-intermediate", rules=edited, **kw)}
+    assert other["penalty"] == base["penalty"] and other["dio"] != base["dio"]
 
 
 def test_family_with_densities_reuses_registered_scenarios():

@@ -102,7 +102,9 @@ def test_installed_plugin_is_listed_checked_and_run(tmp_path):
     subprocess.run([str(python), "-m", "pip", "install", "-q", "--no-deps",
                     "--no-build-isolation", "-e", str(root)], check=True, timeout=600)
     assert "bridge-small" in cli("list").stdout
-    assert "8 of 8 checks passed" in cli("check", "--scenario", "bridge-small").stdout
+    checked = cli("check", "--scenario", "bridge-small").stdout
+    # the contract's 8 checks, and its fingerprint: none recorded for a plugin's scenario yet
+    assert "9 of 9 checks passed" in checked and "no fingerprint recorded" in checked
     out = cli("check", str(root / "src/dio_bench_bridge/bridge_fall.pl"), "--scenario",
               "bridge-small", "--plot", str(tmp_path / "fall.png")).stdout
     assert "fall: calibrated" in out and (tmp_path / "fall.png").exists()

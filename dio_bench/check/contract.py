@@ -187,8 +187,9 @@ def smoke_updates(scenario: Scenario) -> list[Result]:
     ``train_freq`` steps past ``learning_starts`` ends within the frames. Slots are
     ``n_envs`` times the slots of one copy (the agents of a multi-agent scenario)."""
     from dio_bench import algorithms
+    from dio_bench.experiments import budgets
 
-    budget = scenario.budgets.get("smoke")
+    budget = budgets(scenario).get("smoke")
     if budget is None:
         return [("smoke", False, "the scenario has no 'smoke' budget")]
     per_copy, space = _slots_and_space(scenario)
@@ -252,6 +253,23 @@ def _slots_and_space(scenario: Scenario):
         venv.close()
 
 
+def _fingerprints(scenario: Scenario) -> list[Result]:
+    """The behaviour fingerprints of a registered scenario (and of the methods on a family's
+    representative) against the committed ones: a change of behaviour at the same version
+    fails (:mod:`~dio_bench.check.fingerprint`)."""
+    from dio_bench.check import fingerprint
+    from dio_bench.scenarios import registry
+
+    registered = registry().get(scenario.name)
+    if registered is None or dict(registered.params) != dict(scenario.params):
+        return [("fingerprint", True, "not checked: fingerprints are taken at the registered "
+                 "settings")]
+    try:
+        return fingerprint.compare(scenario.name)
+    except Exception as err:  # noqa: BLE001 - the check reports, it does not crash
+        return [("fingerprint", False, f"{type(err).__name__}: {err}")]
+
+
 def contract(scenario: Scenario, *, episodes: int = 10, steps: int = 1500, seed: int = 0,
              engine_states: int = 12) -> list[Result]:
     """The scenario contract: ``(check, ok, detail)`` per check (see the module docstring).
@@ -275,6 +293,7 @@ def contract(scenario: Scenario, *, episodes: int = 10, steps: int = 1500, seed:
     else:
         results += [("facts", False, "not checked: the rollout failed"),
                     ("engines", False, "not checked: the rollout failed")]
+    results += _fingerprints(scenario)
     try:
         results += smoke_updates(scenario)
     except Exception as err:  # noqa: BLE001

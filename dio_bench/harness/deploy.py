@@ -12,15 +12,10 @@ from typing import Any, Callable
 import numpy as np
 
 from dio_bench.errors import DioError
-from dio_bench.scenarios import OUTCOMES, Scenario
+from dio_bench.scenarios import OUTCOMES, Scenario, episode_seeds
 
 #: environment copies stepped together
 LOCKSTEP = 16
-
-
-def episode_seeds(seed: int, n: int) -> list[int]:
-    """The deployment episodes' seeds of a trial: a stream apart from training's."""
-    return np.random.default_rng([seed, 0xD10]).integers(2**31, size=n).tolist()
 
 
 def greedy(model, obs: np.ndarray, envs) -> np.ndarray:

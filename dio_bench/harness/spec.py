@@ -1,28 +1,34 @@
-"""What identifies a trial: everything that shapes its result, hashed into its id.
+"""What identifies a trial: a typed record of exactly what shapes its numbers, hashed as data.
 
-The id covers the scenario and its parameters, the method, the algorithm with its resolved
-hyperparameters, alpha, the seed, the budget (frames, deployment episodes), the content hash of
-the rule pack the method reads, the content hash of the scenario's code (environment and
-adapter), the versions of the learning and environment libraries, and :data:`PROTOCOL`. Change
-any of them and ``dio-bench run`` trains the trial anew instead of serving a stale result.
+The record (:meth:`TrialSpec.identity`) holds the environment (family, behaviour version,
+resolved parameters), the method (name, behaviour version, the hash of exactly what it reads:
+the rule pack for ``dio``, only the labels for ``penalty``), the learner (algorithm and
+resolved hyperparameters), alpha (and tau where a method uses it), the seed, the frames and
+deployment episodes, the versions of every library on the numeric path, and
+:data:`PROTOCOL` (the harness's own version). Change any of them and ``dio-bench run`` trains
+the trial anew instead of serving a stale result.
+
+What does *not* enter it: how many seeds or weights an experiment plans, the budget's name,
+descriptions, comments and file bytes of the code. Code behaviour is guarded instead by the
+behaviour fingerprints (:mod:`dio_bench.check.fingerprint`): a change that alters a scenario's
+or a method's episodes without bumping its ``version`` fails ``dio-bench check``.
 """
 
 from __future__ import annotations
 
-import hashlib
-import json
 import platform
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from importlib import metadata
 from typing import Any, Iterable
 
-#: the version of what a trial measures (checkpoints, deployment, summaries); bump it when the
-#: harness changes any of them, so that old trials are not mixed with new ones
-PROTOCOL = 2
+from dio_bench.identity import PROTOCOL, identity_record, trial_id_of  # noqa: F401 - re-exported
+
 #: points of the training curve per trial, at equal fractions of the budget
 CHECKPOINTS = 20
-#: the learning stack every trial depends on
-CORE_LIBRARIES = ("stable-baselines3", "torch", "gymnasium", "numpy")
+#: the libraries on every trial's numeric path: the learners (sb3-contrib: the masked PPO of the
+#: shield), the environment API, the arrays, and the oracle's engines (problog, PySDD)
+CORE_LIBRARIES = ("stable-baselines3", "sb3-contrib", "torch", "gymnasium", "numpy", "problog",
+                  "PySDD")
 
 
 def library_versions(names: Iterable[str]) -> dict[str, str]:
@@ -62,20 +68,25 @@ def cpu_kernels() -> str:
     return f"{torch.backends.cpu.get_cpu_capability()} {name}".strip()
 
 
-#: fields that do not shape a trial's result: kept for provenance, left out of the id
-_NOT_IDENTITY = ("rules", "engine", "trusted_rules")
-#: fields that only some methods use: they enter the id only when set (so adding one leaves
-#: the ids of the trials that do not use it as they were)
-_ONLY_WHEN_SET = ("tau",)
-
-
 @dataclass(frozen=True)
 class TrialSpec:
-    """One trial: a seed of one arm (method, algorithm, weight) on one scenario setting."""
+    """One trial: a seed of one arm (method, algorithm, weight) on one scenario setting.
+
+    Fields past the identity (``scenario``, ``budget``, ``scale``, ``rules``, ``rules_sha``,
+    ``engine``, ``trusted_rules``) are provenance and planning: they say where a trial comes
+    from and how to run it, not what it measures.
+    """
 
     scenario: str
+    family: str
     params: dict[str, Any]
+    #: the behaviour version of the scenario's environment and adapter (``Scenario.version``)
+    env_version: int
     method: str
+    #: the behaviour version of the method (``Method.version``)
+    method_version: int
+    #: the hash of exactly what the method reads (``Method.reads``; "" for ``none``)
+    reads: str
     algo: str
     hyperparams: dict[str, Any]
     alpha: float
@@ -88,7 +99,6 @@ class TrialSpec:
     #: path of the rule pack the method reads (None for ``none``), and its content hash
     rules: str | None
     rules_sha: str
-    source_sha: str
     versions: dict[str, str] = field(default_factory=dict)
     #: the shield's risk threshold (None for every other method)
     tau: float | None = None
@@ -100,11 +110,24 @@ class TrialSpec:
         return self.alpha / self.scale
 
     @property
+    def name(self) -> str:
+        """The setting's display name (the registered scenario's, or family-densityD)."""
+        from dio_bench.names import display_name
+
+        return display_name(self.scenario, self.params)
+
+    def identity(self) -> dict[str, Any]:
+        """The record of what shapes this trial's numbers; its hash is the trial id."""
+        return identity_record(
+            family=self.family, env_version=self.env_version, params=self.params,
+            method=self.method, method_version=self.method_version, reads=self.reads,
+            algo=self.algo, hyperparams=self.hyperparams, alpha=self.alpha, tau=self.tau,
+            seed=self.seed, frames=self.frames, deploy_episodes=self.deploy_episodes,
+            libraries=self.versions)
+
+    @property
     def trial_id(self) -> str:
-        ident = {k: v for k, v in asdict(self).items() if k not in _NOT_IDENTITY
-                 and not (k in _ONLY_WHEN_SET and v is None)}
-        ident["protocol"] = PROTOCOL
-        return hashlib.sha256(json.dumps(ident, sort_keys=True, default=str).encode()).hexdigest()[:20]
+        return trial_id_of(self.identity())
 
     def label(self) -> str:
         arm = (self.method if self.method == "none" else f"{self.method} τ={self.tau:g}"

@@ -14,12 +14,11 @@ from typing import Any, Sequence
 import numpy as np
 from scipy import stats
 
+from dio_bench.export import FRACTIONS, TENTHS
 from dio_bench.scenarios import FAILURE, SUCCESS, TIMEOUT
 
 #: percentages of the budget at which cumulative training failures are exported (the curve's
 #: checkpoints), and those whose training success rate (within the preceding tenth) is
-FRACTIONS = tuple(range(5, 101, 5))
-TENTHS = tuple(range(10, 101, 10))
 #: convergence: allowed distance of a segment's success rate from the final level, on top of
 #: its binomial noise (z = 2.58, a two-sided 1% band), and the smallest drop called a collapse
 TOLERANCE, Z, COLLAPSE = 0.05, 2.58, 0.10

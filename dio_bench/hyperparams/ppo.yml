@@ -24,3 +24,10 @@ highway:
   n_epochs: 10
   learning_rate: 5.0e-4
   gamma: 0.8
+
+crossing:
+  # parameter sharing: 4 environment copies x n_agents slots, rollouts of 256 steps per slot,
+  # minibatches of 256 (docs/crossing.md's sizing runs)
+  n_envs: 4
+  n_steps: 256
+  batch_size: 256

@@ -13,7 +13,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import pandas as pd  # noqa: E402
 import seaborn as sns  # noqa: E402
 
-from dio_bench.harness.summary import FRACTIONS, TENTHS  # noqa: E402
+from dio_bench.export import FRACTIONS, TENTHS  # noqa: E402
 from dio_bench.report.stats import mean_band  # noqa: E402
 
 

@@ -1,7 +1,7 @@
 """``paper/REPORT.md``: the paper's experiment (its §6–7) answered from export rows only.
 
-The plan (:func:`paper_plan`) is the paper's grid under the protocol: PPO on the 8×8
-gridworld at 5% and 10% obstacles, the paper's α values and the protocol's β axis, the
+The plan (the ``paper`` experiment in ``dio_bench/experiments/experiments.yml``) is the
+paper's grid under the protocol: PPO on the 8×8 gridworld at 5% and 10% obstacles, the paper's α values and the protocol's β axis, the
 ``penalty`` and ``placebo`` controls, the ``potential`` and ``shield`` methods, A2C and DQN for
 the "any RL algorithm" claim, and a few seeds of the paper's literal 100×100 room. The report
 (:func:`report`) puts our numbers in the paper's format next to its Tables 1–2 (quoted), shows
@@ -14,18 +14,20 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, NamedTuple
+from typing import TYPE_CHECKING, Callable, NamedTuple
 
 import numpy as np
 import pandas as pd
 
-from dio_bench.harness.plan import PAPER_ALPHAS, check_budget, plan
-from dio_bench.harness.spec import TrialSpec
+from dio_bench.experiments import PAPER_ALPHAS
 from dio_bench.report import stats
-from dio_bench.report.stats import ALPHA
 from dio_bench.report.leaderboard import (ARM, METRICS, by_seed, cells_markdown,
                                           comparisons_markdown, difference_fmt, section)
+from dio_bench.report.stats import ALPHA
 from dio_bench.scenarios import get
+
+if TYPE_CHECKING:  # a cell of the `paper` experiment (the report only counts them)
+    from dio_bench.harness.plan import Cell
 
 DENSITIES = {0.05: "minimal", 0.1: "intermediate"}
 SCENARIOS = {0.05: "gridworld-minimal", 0.1: "gridworld-intermediate"}
@@ -36,49 +38,13 @@ PAPER_TABLES = {
     0.1: {0.0: (872, 248, 0.41, 0.84), 0.5: (652, 366, -0.29, 0.95), 1.0: (872, 284, 0.39, 0.84),
           3.0: (998.9, 74, 0.84, 0.33), 9.0: (474, 368, -0.59, 0.81)},
 }
-#: seeds of the paper's literal 100×100 setting ("a few", to show what happens there)
-LARGE_SEEDS = 2
 #: the large-grid study: rooms where plain PPO is slow (16×16) or fails (24×24) to find the
 #: goal, the crash pack and the progress pack (crash + "this move brings the agent closer"),
 #: dio vs potential, the progress pack over the budget's β axis
 LARGE_GRIDS = ("gridworld-large", "gridworld-xl")
 #: a seed "learns" when its deployed policy reaches the goal in at least this share of episodes
 LEARNS = 0.5
-#: seeds of the large-grid study per budget (else the budget's): the rooms' `full` budget has 5,
-#: and with 5 pairs no two-sided signed-rank p falls below 0.0625, so nothing could be decided
-STUDY_SEEDS = {"full": 10}
 PROGRESS_PACK = "dynamic_obstacles_progress.pl"
-
-
-def _progress_pack() -> Path:
-    from importlib import resources
-
-    return Path(str(resources.files("dio_bench.rules") / PROGRESS_PACK))
-
-
-def paper_plan(budget: str = "full", seeds: int | None = None) -> list[TrialSpec]:
-    """Every trial of the paper's experiment under the protocol (deduplicated, seed-major)."""
-    # the budget names the whole experiment, not the first of its families that plan() meets
-    check_budget(budget, get(SCENARIOS[0.05]).budgets, "the paper's experiment")
-    grid = dict(densities=list(DENSITIES), budget=budget, seeds=seeds)
-    specs = plan("gridworld", alphas=PAPER_ALPHAS, methods=["dio"], **grid)
-    specs += plan("gridworld", methods=["dio", "penalty", "placebo", "potential", "shield"],
-                  **grid)
-    specs += plan("gridworld-intermediate", methods=["dio"], algos=["a2c", "dqn"],
-                  budget=budget, seeds=seeds)
-    specs += plan("gridworld-paper", alphas=[0.0, 1.0], budget=budget,
-                  seeds=min(seeds or LARGE_SEEDS, LARGE_SEEDS))
-    # where knowledge might turn a failing task into one that learns, and where shaping that
-    # is not potential-based can be farmed (stepping back and forth re-earns `progress`)
-    study = dict(budget=budget, seeds=seeds or STUDY_SEEDS.get(budget))
-    for grid in LARGE_GRIDS:
-        # potential with the crash pack alone: does the progress label add anything to Phi?
-        specs += plan(grid, betas=[0.0, 1.0], methods=["dio", "potential"], **study)
-        # the progress pack over the budget's weights: whether farming grows with β, and
-        # whether potential removes it at every β
-        specs += plan(grid, methods=["dio", "potential"], rules=_progress_pack(), **study)
-    unique = {s.trial_id: s for s in specs}
-    return sorted(unique.values(), key=lambda s: (s.seed, s.scenario, s.algo, s.method, s.alpha))
 
 
 @dataclass(frozen=True)
@@ -298,10 +264,10 @@ COMPARABILITY = (
 
 
 def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
-           specs: list[TrialSpec] | None = None) -> str:
-    """The Markdown of ``paper/REPORT.md`` from export rows of ``budget`` (``specs``: the
-    trials of the paper's plan, whose pending ones it counts and prices)."""
-    from dio_bench.harness.estimate import estimate, hours, total
+           cells: list[Cell] | None = None) -> str:
+    """The Markdown of ``paper/REPORT.md`` from export rows of ``budget`` (``cells``: the
+    ``paper`` experiment's, whose pending ones it counts and prices)."""
+    from dio_bench.experiments.estimate import estimate, hours, total
     from dio_bench.report.publish import HEADER, LEGEND, WORKERS, provenance
 
     df = df[df["budget"] == budget]
@@ -310,7 +276,7 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
     if df.empty:
         return "\n".join(parts + ["No trials of this budget yet: run `dio-bench paper`.", ""])
     parts += [f"- **{k}**: {v}" for k, v in provenance(df).items()]
-    left = total(estimate(specs, df) if specs else [])
+    left = total(estimate(cells, df) if cells else [])
     parts += [f"- **trials of the plan not run yet**: {left.pending}"
               + (f" (≈ {hours(left.seconds / WORKERS)} at {WORKERS} workers, priced by the "
                  "finished trials' wall times: `dio-bench paper --dry-run`)"

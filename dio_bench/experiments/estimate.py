@@ -18,13 +18,11 @@ a worker per core), so the estimate for ``W`` workers is the sum over pending tr
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Any, Callable, Iterable, Sequence
 
 import pandas as pd
 
-from dio_bench.harness.spec import TrialSpec
-from dio_bench.report.names import display_name
-from dio_bench.scenarios import get
+from dio_bench.harness.plan import row_key
 
 
 #: the ways a pending trial is priced, most similar first
@@ -67,26 +65,37 @@ def _medians(done: pd.DataFrame, keys: list[str], value: pd.Series) -> dict[tupl
     return {k: float(v) for k, v in value.groupby([done[c] for c in keys]).median().items()}
 
 
-def estimate(specs: Sequence[TrialSpec], finished: pd.DataFrame) -> list[Line]:
-    """Group ``specs`` and price their pending trials from ``finished`` (export rows of done
-    trials: at least trial_id, name, family, method, algo, frames and wall_s)."""
-    cols = ["trial_id", "name", "family", "method", "algo", "frames", "wall_s"]
+def estimate(planned: Sequence[Any], finished: pd.DataFrame,
+             is_done: Callable[[Any], bool] | None = None) -> list[Line]:
+    """Group the ``planned`` trials (cells or specs: anything with ``name``, ``family``,
+    ``algo``, ``method`` and ``frames``) and price their pending ones from ``finished``
+    (export rows of done trials: at least name, family, method, algo, frames and wall_s).
+
+    ``is_done`` says whether a planned trial is finished; by default a cell is done when an
+    export row holds its key (:func:`~dio_bench.harness.plan.row_key`), which is what a report
+    asks. ``dio-bench run --dry-run`` asks by trial id instead: a trial whose identity changed
+    here (say, another library version) is pending for the planner.
+    """
+    cols = ["name", "family", "method", "algo", "frames", "wall_s"]
     done = (finished[cols].dropna(subset=["wall_s"]) if not finished.empty
             else pd.DataFrame(columns=cols))
     done = done.assign(frames=done["frames"].astype(int), wall_s=done["wall_s"].astype(float))
     by_arm = _medians(done, ["name", "algo", "method", "frames"], done["wall_s"])
     by_setting = _medians(done, ["name", "algo", "frames"], done["wall_s"])
     per_frame = _medians(done, ["family", "algo"], done["wall_s"] / done["frames"])
-    finished_ids = set(finished["trial_id"]) if not finished.empty else set()
+    if is_done is None:
+        keys = ({row_key(r) for r in finished.to_dict("records")} if not finished.empty
+                else set())
+        is_done = lambda c: c.key() in keys  # noqa: E731
 
-    groups: dict[tuple[str, str, int], list[TrialSpec]] = {}
-    for s in specs:
-        groups.setdefault((display_name(s.scenario, s.params), s.algo, s.frames), []).append(s)
+    groups: dict[tuple[str, str, int], list[Any]] = {}
+    for s in planned:
+        groups.setdefault((s.name, s.algo, s.frames), []).append(s)
     lines = []
     for (name, algo, frames), members in groups.items():
-        family = get(members[0].scenario).family
+        family = members[0].family
         seconds, bases, unpriced = 0.0, [], 0
-        pending = [s for s in members if s.trial_id not in finished_ids]
+        pending = [s for s in members if not is_done(s)]
         for s in pending:
             for basis, price in (("arm", by_arm.get((name, algo, s.method, frames))),
                                  ("setting", by_setting.get((name, algo, frames))),
