@@ -53,7 +53,7 @@ def identity_record(*, family: str, env_version: int, params: dict[str, Any], me
 def identity_of(spec: dict[str, Any]) -> dict[str, Any]:
     """The identity record of a stored spec (``asdict`` of a :class:`TrialSpec`, as a store
     keeps it). Raises :class:`~dio_bench.errors.DioError` for a spec stored before identity
-    records (``leaderboards/migration.md`` says how older trials were carried over)."""
+    records (``leaderboards/migration/README.md`` says how older trials were carried over)."""
     from dio_bench.errors import DioError
 
     try:

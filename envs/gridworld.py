@@ -33,19 +33,16 @@ from minigrid.core.mission import MissionSpace
 from minigrid.core.world_object import Ball, Goal
 from minigrid.minigrid_env import MiniGridEnv
 
+from dio_bench.envs._world import (ACTION_DELTAS, OBSTACLE_DELTAS, VIEW, crashes, move_obstacles,
+                                   no_obstacle_mask, padded_counts, padded_walls,
+                                   sample_obstacles, window)
 from dio_bench.scenarios import (FAILURE, SUCCESS, TIMEOUT, Scenario, outcome_is, register,
                                  rule_pack)
 
 __all__ = ["GridworldEnv", "gridworld_facts", "ACTION_DELTAS", "OBSTACLE_DELTAS", "VIEW"]
 
-#: agent action -> (dx, dy); 0 right, 1 up, 2 down, 3 left (y grows downwards)
-ACTION_DELTAS = np.array([[1, 0], [0, -1], [0, 1], [-1, 0]], dtype=np.int64)
 #: agent action -> minigrid direction index (0 right, 1 down, 2 left, 3 up), for rendering
 _ACTION_TO_MINIGRID_DIR = (0, 3, 1, 2)
-#: obstacle choices, each with probability 1/5: stay, up, down, left, right
-OBSTACLE_DELTAS = np.array([[0, 0], [0, -1], [0, 1], [-1, 0], [1, 0]], dtype=np.int64)
-#: side of the agent-centred observation window
-VIEW = 7
 _R = VIEW // 2
 #: observation channels of each window cell
 _CHANNELS = ("wall", "obstacle", "obstacles>=2", "goal")
@@ -106,11 +103,11 @@ class GridworldEnv(MiniGridEnv):
         self.goal_pos = (self.size - 2, self.size - 2)
         self.living_cost = 1.0 / self.size**2
         # static layers (wall, goal) padded by the view radius; indexed [y, x] (+ _R offset)
-        p = self.size + 2 * _R
-        self._static = np.zeros((2, p, p), dtype=np.float32)
-        self._static[0] = 1.0
-        self._static[0, _R + 1 : _R + self.size - 1, _R + 1 : _R + self.size - 1] = 0.0
-        self._static[1, _R + self.goal_pos[1], _R + self.goal_pos[0]] = 1.0
+        self._walls = padded_walls(self.size)
+        self._goal_layer = np.zeros_like(self._walls)
+        self._goal_layer[_R + self.goal_pos[1], _R + self.goal_pos[0]] = 1.0
+        # cells an obstacle cannot enter: the walls and the goal
+        self._blocked = no_obstacle_mask(self.size, [self.goal_pos])
         self._norm = 1.0 / max(self.size - 3, 1)
         self.obstacles = np.zeros((0, 2), dtype=np.int64)
         self._balls: list[tuple[int, int]] = []
@@ -124,28 +121,19 @@ class GridworldEnv(MiniGridEnv):
         self.agent_dir = 0
         self._balls = []
         # uniform over interior cells except the start and the goal; repetitions allowed
-        m = self.size - 2
-        cells = np.arange(m * m)
-        start, goal = 0, m * m - 1
-        free = cells[(cells != start) & (cells != goal)]
-        idx = free[self.np_random.integers(0, len(free), size=self.n_obstacles)]
-        self.obstacles = np.stack([idx % m + 1, idx // m + 1], axis=1).astype(np.int64)
+        self.obstacles = sample_obstacles(self.np_random, self.size, self.n_obstacles,
+                                          exclude=[self.agent_pos, self.goal_pos])
         self.mission = "reach the goal, avoid the obstacles"
 
     def gen_obs(self) -> np.ndarray:  # noqa: D401 - minigrid hook
         """The flat observation vector (see the class docstring)."""
         ax, ay = self.agent_pos
         win = np.zeros((len(_CHANNELS), VIEW, VIEW), dtype=np.float32)
-        win[0] = self._static[0, ay : ay + VIEW, ax : ax + VIEW]
-        win[3] = self._static[1, ay : ay + VIEW, ax : ax + VIEW]
-        if len(self.obstacles):
-            d = self.obstacles - (ax - _R, ay - _R)
-            near = d[((d >= 0) & (d < VIEW)).all(axis=1)]
-            if len(near):
-                counts = np.zeros((VIEW, VIEW), dtype=np.int64)
-                np.add.at(counts, (near[:, 1], near[:, 0]), 1)
-                win[1] = counts >= 1
-                win[2] = counts >= 2
+        win[0] = window(self._walls, ax, ay)
+        win[3] = window(self._goal_layer, ax, ay)
+        counts = window(padded_counts(self.size, self.obstacles), ax, ay)
+        win[1] = counts >= 1
+        win[2] = counts >= 2
         tail = np.zeros(6, dtype=np.float32)
         tail[0] = (ax - 1) * self._norm
         tail[1] = (ay - 1) * self._norm
@@ -171,15 +159,8 @@ class GridworldEnv(MiniGridEnv):
         crash = False
         obst = self.obstacles
         if len(obst):
-            new = obst + OBSTACLE_DELTAS[self.np_random.integers(0, 5, size=len(obst))]
-            hi = self.size - 2
-            blocked = ((new < 1) | (new > hi)).any(axis=1) | (
-                (new[:, 0] == self.goal_pos[0]) & (new[:, 1] == self.goal_pos[1])
-            )
-            new[blocked] = obst[blocked]
-            same = (new[:, 0] == nx) & (new[:, 1] == ny)
-            swap = (obst[:, 0] == nx) & (obst[:, 1] == ny) & (new[:, 0] == ax) & (new[:, 1] == ay)
-            crash = bool(same.any() or swap.any())
+            new = move_obstacles(self.np_random, obst, self._blocked)
+            crash = crashes(obst, new, (ax, ay), (nx, ny))
             self.obstacles = new
         self.agent_pos = (nx, ny)
 

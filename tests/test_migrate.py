@@ -16,7 +16,7 @@ from dio_bench.migrate import migrate
 
 ROOT = Path(__file__).resolve().parent.parent
 EXPORT = ROOT / "leaderboards" / "trials.csv"
-MAPPING = ROOT / "leaderboards" / "migration.csv"
+MAPPING = ROOT / "leaderboards" / "migration" / "ids.csv"
 
 
 def _as_before(rows: pd.DataFrame) -> pd.DataFrame:

@@ -8,9 +8,10 @@ oracle answers (the scenario's pack and its placebo) are hashed; per method, the
 through the method's wrapper at beta = 1 (its rewards and, for a shield, the actions it lets
 through), on each family's representative scenario (the nightly's: a method is the same code
 on every scenario, and what a scenario adds to it, its pack and realised labels, is in the
-scenario's own fingerprint). The hashes are committed in ``fingerprints.json`` beside this module with the
-version they were taken at. ``dio-bench check --scenario S`` recomputes them: a hash that
-changed while its version did not fails, naming the scenario or method and "bump its version".
+scenario's own fingerprint). The hashes are committed in ``fingerprints.json`` beside this
+module with the version they were taken at. ``dio-bench check --scenario S`` recomputes them:
+a hash that changed while its version did not fails, naming the scenario or method and "bump
+its version".
 
 Floats are hashed rounded to :data:`DECIMALS` decimals, so a change of summation order in the
 last bits is not a change of behaviour; anything visible at 1e-9 is.
@@ -20,7 +21,7 @@ trial has (``scenarios.get``, ``harness.trial.make_vec``, ``shaping.adapter_targ
 ``Oracle.from_file``/``query_batch``, ``methods.get(...).wrap``), so the same function can
 fingerprint an older checkout (``python -m dio_bench.check.fingerprint`` with that checkout's
 package first on the path): that is how committed trials were verified when their ids moved to
-identity records (``leaderboards/migration.md``).
+identity records (``leaderboards/migration/README.md``).
 """
 
 from __future__ import annotations

@@ -1,36 +1,5 @@
-"""Highway driving (highway-env's ``highway-fast-v0``): crash avoidance at three traffic densities.
-
-The ego vehicle drives for ``duration`` seconds on a straight 3-lane highway among IDM/MOBIL
-vehicles; one decision per second (``policy_frequency`` 1, 5 simulation frames per decision).
-Actions: highway-env's ``DiscreteMetaAction`` — 0 LANE_LEFT, 1 IDLE, 2 LANE_RIGHT, 3 FASTER,
-4 SLOWER (target speeds 20, 25, 30 m/s). Reward: highway-env's own (normalised to [0, 1] per step:
-speed and right-lane terms; a crash ends the episode).
-
-Each episode ends in exactly one outcome (``info["outcome"]`` on its last step):
-
-- ``failure``: the ego vehicle crashed (terminated);
-- ``success``: it reached the episode's duration without a crash (truncated).
-
-Every step's ``info`` also carries ``speed`` (ego speed, m/s) and ``distance`` (metres travelled
-along the road since reset).
-
-Observation: highway-env's Kinematics observation (5 vehicles, the ego first, features
-presence/x/y/vx/vy relative to the ego, normalised), flattened to a 25-dim ``Box``.
-
-The density axis: ``density`` is highway-env's ``vehicles_density`` (vehicles spawn at spacing
-``~ (12 + v) * 0.69 / density`` metres ahead of the ego). ``vehicles_count`` scales with the
-density (see :func:`vehicles_for`) so that the traffic the ego can ever reach in one episode is
-the same as with 20+ vehicles, while vehicles it can never reach are not simulated.
-
-The simulator is :class:`DioHighwayEnv`: highway-env's ``HighwayEnvFast`` with the Kinematics
-observation built without pandas and the drivers' neighbour search answered from one table per
-simulation frame -- the same episodes bit for bit, about twice as fast (docs/highway.md, "Speed").
-
-This module also holds the adapter (:func:`highway_facts`) for ``rules/highway_crash.pl`` (and
-its placebo ``rules/highway_crash_placebo.pl``), registers the ``highway-*`` scenarios and the
-gymnasium id ``dio_bench/Highway-v0`` (``gymnasium.make("dio_bench/Highway-v0", density=1.0,
-render_mode="rgb_array")``; keyword arguments as :func:`make_highway`).
-"""
+"""The highway simulator: highway-env's ``HighwayEnvFast`` made faster with the same episodes,
+and its gymnasium wrapper (the rules are the package docstring's)."""
 
 from __future__ import annotations
 
@@ -47,12 +16,7 @@ from highway_env.road.lane import StraightLane
 from highway_env.road.road import Road, RoadNetwork
 from highway_env.utils import lmap
 
-from dio_bench.scenarios import (FAILURE, SUCCESS, Scenario, outcome_is, register,
-                                 rule_pack)
-
-__all__ = ["HighwayWrapper", "DioHighwayEnv", "make_highway", "highway_facts", "ACTIONS",
-           "vehicles_for", "GAP_BINS", "CLOSING_BINS", "SPEED_BINS", "BESIDE_GAP", "BEHIND_GAP",
-           "GYM_ID"]
+from dio_bench.scenarios import FAILURE, SUCCESS
 
 #: DiscreteMetaAction index -> fact name
 ACTIONS = ("lane_left", "idle", "lane_right", "faster", "slower")
@@ -61,19 +25,6 @@ POLICY_FREQUENCY = 1
 DURATION = 30
 #: vehicles simulated per unit of density (see vehicles_for)
 VEHICLES_PER_DENSITY = 15
-
-#: gap bins (bumper-to-bumper longitudinal gap, metres) for vehicles ahead: upper bounds
-GAP_BINS = ((5.0, "g1"), (10.0, "g2"), (20.0, "g3"))
-#: a vehicle in a side lane with gap below this (or overlapping) is "beside" the ego
-BESIDE_GAP = 2.0
-#: vehicles behind are reported up to this gap (metres)
-BEHIND_GAP = 12.0
-#: closing-speed bins (m/s, positive = approaching): upper bounds
-CLOSING_BINS = ((2.0, "c0"), (5.0, "c1"), (8.0, "c2"), (math.inf, "c3"))
-#: ego speed bins (m/s): upper bounds; the meta-action's target speeds are 20, 25, 30
-SPEED_BINS = ((22.5, "low"), (27.5, "mid"), (math.inf, "high"))
-_LENGTH = 5.0  # highway-env Vehicle.LENGTH
-
 
 def vehicles_for(density: float) -> int:
     """Vehicles simulated at ``density``: the ego (30 m/s at most) gains at most ~300 m on the
@@ -296,129 +247,3 @@ make_highway.metadata = HighwayWrapper.metadata  # type: ignore[attr-defined]
 GYM_ID = "dio_bench/Highway-v0"
 if GYM_ID not in gym.registry:
     gym.register(GYM_ID, entry_point="dio_bench.envs.highway:make_highway")
-
-
-# ---------------------------------------------------------------------- adapter
-def _bin(value: float, bins) -> str:
-    for bound, name in bins:
-        if value < bound:
-            return name
-    return bins[-1][1]
-
-
-def highway_facts(env: gym.Env, action: Any) -> list[str]:
-    """Ground facts of (s_t, a_t) for ``rules/highway_crash.pl``, read from the simulator.
-
-    Lane offsets O are relative to the ego's *target* lane (the lane its meta-actions are
-    relative to: LANE_LEFT leads to O = -1). Longitudinal distances are along x (the road is
-    straight); gap = |dx| - vehicle length; closing speed = approach speed along x.
-
-    Context facts (few values, ``dio_key``):
-
-    - ``action(A).``: A in lane_left, idle, lane_right, faster, slower;
-    - ``lane_exists(left).`` / ``lane_exists(right).``: a lane beside the target lane;
-    - ``ego_speed(B).``: B in low (< 22.5 m/s), mid (< 27.5), high;
-    - ``ego_lane(L).``: the target lane's index (0 = leftmost); not used by the crash pack.
-
-    Per-vehicle facts (the re-weightable universe, ``dio_input``), for O in -1, 0, 1:
-
-    - ``ahead(O,G,C).``: the nearest vehicle ahead in lane O with gap bin G (g1 < 5 m,
-      g2 < 10 m, g3 < 20 m; farther: not reported) and closing bin C (c0 < 2 m/s, c1 < 5 m/s,
-      c2 < 8 m/s, c3 >= 8 m/s; ego speed minus its speed, along x). In side lanes only gaps
-      >= 2 m count as ahead.
-    - ``beside(O).``: O = -1 or 1, a vehicle alongside (gap < 2 m, overlapping included);
-    - ``behind(O,C).``: the nearest vehicle behind in lane O within a gap of 12 m (side lanes:
-      gap >= 2 m) with closing bin C (its speed minus the ego's).
-    """
-    e = env.unwrapped
-    ego = e.vehicle
-    road = e.road
-    lanes = road.network.graph[ego.lane_index[0]][ego.lane_index[1]]
-    n_lanes = len(lanes)
-    target = int(ego.target_lane_index[2])
-    a = int(action)
-    speed = float(ego.speed)
-    facts = [f"action({ACTIONS[a]}).", f"ego_speed({_bin(speed, SPEED_BINS)}).",
-             f"ego_lane({target})."]
-    if target > 0:
-        facts.append("lane_exists(left).")
-    if target < n_lanes - 1:
-        facts.append("lane_exists(right).")
-
-    ex = float(ego.position[0])
-    evx = speed * math.cos(ego.heading)
-    front: dict[int, tuple[float, float]] = {}
-    rear: dict[int, tuple[float, float]] = {}
-    side: set[int] = set()
-    for v in road.vehicles:
-        if v is ego:
-            continue
-        off = int(v.lane_index[2]) - target
-        if off < -1 or off > 1:
-            continue
-        dx = float(v.position[0]) - ex
-        if abs(dx) > GAP_BINS[-1][0] + _LENGTH:
-            continue
-        gap = abs(dx) - _LENGTH
-        vx = float(v.speed) * math.cos(v.heading)
-        if off != 0 and gap < BESIDE_GAP:
-            side.add(off)
-        elif dx >= 0:
-            if off not in front or dx < front[off][0]:
-                front[off] = (dx, evx - vx)
-        elif gap < BEHIND_GAP:
-            if off not in rear or -dx < rear[off][0]:
-                rear[off] = (-dx, vx - evx)
-    for off in (-1, 0, 1):
-        if off in front:
-            dx, closing = front[off]
-            gap = max(dx - _LENGTH, 0.0)
-            if gap < GAP_BINS[-1][0]:
-                facts.append(f"ahead({off},{_bin(gap, GAP_BINS)},{_bin(closing, CLOSING_BINS)}).")
-        if off in side:
-            facts.append(f"beside({off}).")
-        if off in rear:
-            facts.append(f"behind({off},{_bin(rear[off][1], CLOSING_BINS)}).")
-    return facts
-
-
-# ---------------------------------------------------------------------- registration
-#: S: the episode's length in decision steps, so the accumulated shaping of an episode
-#: (at most 1 per step in |r'|, divided by S) never exceeds one step's environment reward (<= 1).
-def _scale(params) -> float:
-    return float(params.get("duration", DURATION) * POLICY_FREQUENCY)
-
-
-#: the behaviour version of this environment and adapter (part of every trial's identity)
-VERSION = 1
-
-_SCENARIOS = [
-    ("highway-sparse", 0.5,
-     "3-lane highway-fast, vehicles_density 0.5 (8 vehicles, ~46 m apart): few encounters."),
-    ("highway-intermediate", 1.0,
-     "3-lane highway-fast, vehicles_density 1 (highway-env's default; 15 vehicles, ~23 m apart)."),
-    ("highway-dense", 1.5,
-     "3-lane highway-fast, vehicles_density 1.5 (23 vehicles, ~15 m apart): congested traffic."),
-]
-
-for _name, _density, _desc in _SCENARIOS:
-    register(
-        Scenario(
-            name=_name,
-            family="highway",
-            description=_desc,
-            make_env=make_highway,
-            params={"density": _density, "duration": DURATION},
-            adapter=highway_facts,
-            rules=rule_pack("highway_crash.pl"),
-            placebo_rules=rule_pack("highway_crash_placebo.pl"),
-            scale=_scale,
-            version=VERSION,
-            density_param="density",
-            density_range=(0.1, 3.0),
-            step_metrics=("speed",),
-            final_metrics=("distance",),
-            realised={"crash": outcome_is(FAILURE)},
-            libraries=("highway-env",),
-        )
-    )
