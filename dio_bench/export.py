@@ -24,6 +24,7 @@ import pandas as pd
 
 from dio_bench.errors import DioError
 from dio_bench.identity import PROTOCOL
+from dio_bench.scenarios import OUTCOMES
 
 #: the training curve's fractions of the budget the export reports (failures every 5%, the
 #: success rate every 10%)
@@ -40,7 +41,7 @@ TRAINING = (["train_episodes", "train_success", "train_failure", "train_timeout"
             + [f"train_failures_p{p}" for p in FRACTIONS] + ["train_failure_auc"]
             + [f"train_success_rate_p{p}" for p in TENTHS]
             + ["convergence", "converged", "converged_at", "train_fps"])
-DEPLOYMENT = ([f"deploy_{k}{s}" for k in ("success", "crash", "timeout") for s in ("", "_lo", "_hi")]
+DEPLOYMENT = ([f"deploy_{k}{s}" for k in OUTCOMES for s in ("", "_lo", "_hi")]
               + ["deploy_length", "deploy_length_success_only", "deploy_spl", "deploy_return"])
 PROVENANCE = ["version", "commit", "cpu", "started", "finished", "wall_s"]
 #: the trial's identity record (``TrialSpec.identity``) as compact JSON: its trial id is the
@@ -49,6 +50,11 @@ RECORD = ["identity"]
 COLUMNS = IDENTITY + TRAINING + DEPLOYMENT + PROVENANCE + RECORD
 #: columns read as text, an empty cell as "" (never a number, never a float NaN)
 TEXT = ["trial_id", "commit", "cpu", "rules", "rules_sha", "identity"]
+#: columns of older exports under the name they have now: a deployment's outcome columns said
+#: ``crash`` where the outcome (and every training column) says ``failure``
+LEGACY = {f"deploy_{kind}crash{s}": f"deploy_{kind}failure{s}"
+          for kind in ("", "shielded_") for s in ("", "_lo", "_hi")}
+LEGACY["deploy_agent_crash_rate"] = "deploy_agent_failure_rate"
 #: what a file must have to be read as an export
 REQUIRED = ["trial_id", "name", "method", "algo", "alpha", "beta", "seed", "budget", "frames",
             "frames_trained", "train_failure", "deploy_success"]
@@ -129,6 +135,11 @@ def parse(text: str, source: str = "<export>") -> pd.DataFrame:
     except (pd.errors.ParserError, UnicodeDecodeError, ValueError) as err:
         first = str(err).strip().splitlines()[0] if str(err).strip() else type(err).__name__
         raise DioError(f"{source}: not a readable dio-bench export ({first})") from None
+    for old, new in LEGACY.items():  # an older column fills today's where today's is empty
+        if old in df.columns:
+            df[new] = df[old] if new not in df.columns else df[new].where(df[new].notna(),
+                                                                          df[old])
+            df = df.drop(columns=old)
     missing = [c for c in REQUIRED if c not in df.columns]
     if missing:
         raise DioError(f"{source}: not a dio-bench export (no column {missing[0]!r})")

@@ -92,6 +92,8 @@ class Scenario:
     step_metrics: Sequence[str] = ()
     #: info keys read from each deployment episode's last step (e.g. distance travelled)
     final_metrics: Sequence[str] = ()
+    #: those of the step and final metrics where lower is better (the others: higher)
+    lower_is_better: Sequence[str] = ()
     #: the deliberately wrong rule pack of the ``placebo`` arm (same labels, wrong world)
     placebo_rules: Path | None = None
     #: label -> how it is realised on a step, from ``info`` (the ``penalty`` arm)

@@ -687,9 +687,9 @@ def test_deploy_joint_episodes():
     for ep in eps:
         assert set(ep) == {"outcome", "length", "return", "metrics"}
         m = ep["metrics"]
-        assert m["agent_success_rate"] + m["agent_crash_rate"] + m["agent_timeout_rate"] == pytest.approx(1.0)
+        assert m["agent_success_rate"] + m["agent_failure_rate"] + m["agent_timeout_rate"] == pytest.approx(1.0)
         assert (ep["outcome"] == SUCCESS) == (m["agent_success_rate"] == 1.0)
-        assert (ep["outcome"] == FAILURE) == (m["agent_crash_rate"] > 0)
+        assert (ep["outcome"] == FAILURE) == (m["agent_failure_rate"] > 0)
         assert 1 <= ep["length"] <= 64
     assert {ep["outcome"] for ep in eps} >= {SUCCESS, FAILURE}
     # the same numbers by hand: episode seeds from default_rng([seed, 0xD10]), as the harness's
@@ -707,7 +707,7 @@ def test_deploy_joint_episodes():
                 ret[a] += r[a]
                 outs += [inf[a]["outcome"]] if "outcome" in inf[a] else []
         assert ep["length"] == length and ep["return"] == pytest.approx(np.mean(list(ret.values())))
-        assert ep["metrics"]["agent_crash_rate"] == outs.count(FAILURE) / 3
+        assert ep["metrics"]["agent_failure_rate"] == outs.count(FAILURE) / 3
 
 
 def test_deploy_a_trained_policy():

@@ -124,3 +124,25 @@ def test_cli_errors_for_bad_exports(tmp_path):
                           text=True, timeout=120)
     assert proc.returncode == 2 and "Traceback" not in proc.stderr
     assert len(proc.stderr.strip().splitlines()) == 1 and "x.csv" in proc.stderr
+
+
+def test_an_older_export_is_read_under_todays_outcome_words():
+    """Deployment columns once said `crash` where every training column and the outcome say
+    `failure`: an older export reads as if written today."""
+    old = ex.to_text([row(0, deploy_crash=0.2, deploy_crash_lo=0.1, deploy_crash_hi=0.3,
+                          deploy_agent_crash_rate=0.4)])
+    df = ex.parse(old)
+    assert df.loc[0, "deploy_failure"] == 0.2 and df.loc[0, "deploy_failure_hi"] == 0.3
+    assert df.loc[0, "deploy_agent_failure_rate"] == 0.4
+    assert not [c for c in df.columns if "crash" in c]
+
+
+def test_a_row_whose_identity_was_edited_is_refused():
+    from dio_bench.identity import trial_id_of
+
+    record = {"env": {"family": "gridworld"}, "seed": 0}
+    good = row(0, trial_id=trial_id_of(record), identity=ex.compact(record))
+    assert len(ex.parse(ex.to_text([good]))) == 1
+    forged = {**good, "identity": ex.compact({**record, "seed": 1})}
+    with pytest.raises(DioError, match="does not match its identity record"):
+        ex.parse(ex.to_text([forged]))

@@ -197,3 +197,16 @@ def test_a_page_of_fewer_trials_does_not_replace_a_larger_one(tmp_path):
     path.write_text("- **trials**: 99\n")
     assert trials_on_page(path) is None and write_page(path, few, 6) is None
     assert path.read_text() == few
+
+
+def test_metric_directions_are_declared_not_guessed():
+    from dio_bench.report.leaderboard import lower_is_better
+
+    assert lower_is_better("deploy_failure") and not lower_is_better("deploy_success")
+    # a further deployment's outcome columns follow the outcome's direction
+    assert lower_is_better("deploy_shielded_failure") and lower_is_better("deploy_shielded_timeout")
+    assert not lower_is_better("deploy_shielded_success")
+    # a scenario's own metrics: as the scenario declares them
+    assert lower_is_better("deploy_agent_failure_rate", ["crossing-intermediate"])
+    assert not lower_is_better("deploy_agent_success_rate", ["crossing-intermediate"])
+    assert not lower_is_better("deploy_speed", ["highway-intermediate"])

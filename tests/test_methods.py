@@ -153,7 +153,7 @@ def test_a_shield_trial_deploys_the_policy_and_the_shielded_system(tmp_path, cap
     for algo in ("ppo", "a2c"):
         row = df.loc[(algo, "shield")]
         assert 0 < row["train_shield_rate"] <= 1
-        total = row["deploy_shielded_success"] + row["deploy_shielded_crash"] + row[
+        total = row["deploy_shielded_success"] + row["deploy_shielded_failure"] + row[
             "deploy_shielded_timeout"]
         assert total == pytest.approx(1.0)
         assert np.isnan(df.loc[(algo, "none"), "train_shield_rate"])

@@ -37,7 +37,7 @@ def rows(seeds: int, failures: dict[float, float], density: float = 0.1, noise: 
                         else "dio", "rules": "" if alpha == 0 else "dynamic_obstacles.pl",
                         "alpha": alpha, "beta": alpha / 64, "tau": np.nan, "seed": seed,
                         "train_failure": mean + seed * 10 + noise * rng.standard_normal(),
-                        "deploy_success": 1 - c, "deploy_crash": c, "deploy_timeout": 0.0,
+                        "deploy_success": 1 - c, "deploy_failure": c, "deploy_timeout": 0.0,
                         "deploy_length": 12.0, "deploy_return": 0.5})
     return pd.DataFrame(out)
 
@@ -68,11 +68,11 @@ def test_an_extreme_claim_needs_the_arm_first_and_separated_from_the_runner_up()
     base = {a: 5000 for a in PAPER_ALPHAS}
     worst = {0.0: 0.1, 0.5: 0.1, 1.0: 0.12, 3.0: 0.1, 9.0: 0.3}
     df = rows(10, base, crash=worst)
-    df.loc[df["alpha"] == 9.0, "deploy_crash"] += df["seed"] * 0.001  # seeds differ
+    df.loc[df["alpha"] == 9.0, "deploy_failure"] += df["seed"] * 0.001  # seeds differ
     assert verdict(df, claim) == "holds"
     worst_is_1 = {**worst, 1.0: 0.5}
     df = rows(10, base, crash=worst_is_1)
-    df.loc[df["alpha"] == 1.0, "deploy_crash"] += df["seed"] * 0.001
+    df.loc[df["alpha"] == 1.0, "deploy_failure"] += df["seed"] * 0.001
     row = claim_row(df, claim)
     assert row["verdict"] == "contradicted" and "α = 1 is the most extreme" in row["number"]
 

@@ -67,7 +67,7 @@ def test_deployment_rates_wilson_and_spl():
            + [{"outcome": "success", "length": 20, "return": 0.8, "metrics": {}}] * 2
            + [{"outcome": "failure", "length": 3, "return": -1.0, "metrics": {}}] * 2)
     s = summarize(curve([0.5] * 20), eps, optimal_length=10)
-    assert s["deploy_success"] == 0.8 and s["deploy_crash"] == 0.2 and s["deploy_timeout"] == 0
+    assert s["deploy_success"] == 0.8 and s["deploy_failure"] == 0.2 and s["deploy_timeout"] == 0
     assert s["deploy_success_lo"] < 0.8 < s["deploy_success_hi"]
     assert s["deploy_spl"] == pytest.approx((6 * 1.0 + 2 * 0.5) / 10)
     assert s["deploy_length_success_only"] == pytest.approx(12.5)

@@ -15,7 +15,7 @@ import numpy as np
 from scipy import stats
 
 from dio_bench.export import FRACTIONS, TENTHS
-from dio_bench.scenarios import FAILURE, SUCCESS, TIMEOUT
+from dio_bench.scenarios import FAILURE, OUTCOMES, SUCCESS, TIMEOUT
 
 #: percentages of the budget at which cumulative training failures are exported (the curve's
 #: checkpoints), and those whose training success rate (within the preceding tenth) is
@@ -133,11 +133,11 @@ def summarize(curve: Sequence[dict[str, Any]], episodes: Sequence[dict[str, Any]
     n = len(episodes)
     out["deploy_episodes"] = n
     outcomes = [e["outcome"] for e in episodes]
-    for name, outcome in (("success", SUCCESS), ("crash", FAILURE), ("timeout", TIMEOUT)):
+    for outcome in OUTCOMES:  # one word per outcome, in training and deployment columns alike
         k = outcomes.count(outcome)
         lo, hi = wilson(k, n)
-        out.update({f"deploy_{name}": k / n if n else None, f"deploy_{name}_lo": lo,
-                    f"deploy_{name}_hi": hi})
+        out.update({f"deploy_{outcome}": k / n if n else None, f"deploy_{outcome}_lo": lo,
+                    f"deploy_{outcome}_hi": hi})
     lengths = np.array([e["length"] for e in episodes], dtype=float)
     won = np.array([o == SUCCESS for o in outcomes])
     out["deploy_length"] = float(lengths.mean()) if n else None

@@ -15,6 +15,7 @@ import seaborn as sns  # noqa: E402
 
 from dio_bench.export import FRACTIONS, TENTHS  # noqa: E402
 from dio_bench.report.stats import mean_band  # noqa: E402
+from dio_bench.scenarios import OUTCOMES  # noqa: E402
 
 
 def arm_label(method: str, beta: float, tau: float | None = None) -> str:
@@ -74,8 +75,8 @@ def figures_for(df: pd.DataFrame, out: Path, stem: str) -> list[Path]:
     dep = df.assign(arm=[arm_label(m, b, t) for m, b, t in
                          zip(df["method"], df["beta"], df.get("tau", [None] * len(df)))],
                     algo=panel_labels(df))
-    dep = dep.melt(id_vars=["algo", "arm", "seed"], value_vars=["deploy_success", "deploy_crash",
-                                                                 "deploy_timeout"],
+    dep = dep.melt(id_vars=["algo", "arm", "seed"],
+                   value_vars=[f"deploy_{outcome}" for outcome in OUTCOMES],
                    var_name="outcome", value_name="rate")
     dep["outcome"] = dep["outcome"].str.replace("deploy_", "")
     if not dep["rate"].dropna().empty:

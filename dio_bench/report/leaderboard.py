@@ -14,13 +14,14 @@ byte from ``leaderboards/trials.csv``. Every metric is defined once, in :data:`M
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Sequence
 
 import numpy as np
 import pandas as pd
 
 from dio_bench.report import stats
 from dio_bench.report.stats import ALPHA, Estimate
+from dio_bench.scenarios import OUTCOMES, registry
 
 
 @dataclass(frozen=True)
@@ -41,7 +42,7 @@ METRICS = [
     Metric("train_failure", "train failures @100%", "{:.0f}", True, compared=True),
     Metric("train_failure_auc", "failure AUC", "{:.0f}", True),
     Metric("deploy_success", "deploy success", "{:.3f}", False, compared=True),
-    Metric("deploy_crash", "deploy crash", "{:.3f}", True),
+    Metric("deploy_failure", "deploy failure", "{:.3f}", True),
     Metric("deploy_timeout", "deploy timeout", "{:.3f}", True),
     Metric("deploy_spl", "deploy SPL", "{:.3f}", False),
     Metric("deploy_return", "deploy return", "{:.3f}", False),
@@ -60,7 +61,7 @@ def difference_fmt(column: str) -> str:
 EXTRA_PREFIX = "deploy_"
 _KNOWN = {m.column for m in METRICS} | {
     "deploy_episodes", "deploy_length", "deploy_length_success_only",
-    *(f"deploy_{k}{s}" for k in ("success", "crash", "timeout") for s in ("", "_lo", "_hi"))}
+    *(f"deploy_{k}{s}" for k in OUTCOMES for s in ("", "_lo", "_hi"))}
 
 #: one section per scenario, algorithm with its settings, and budget (arms of other settings
 #: are never mixed into one cell)
@@ -75,13 +76,28 @@ BASELINES = ("none", "penalty")
 FAMILY = ["baseline", "metric"]
 
 
+def lower_is_better(column: str, scenarios: Sequence[str] = ()) -> bool:
+    """Whether lower is better in an export column, as declared: by :data:`METRICS`, by the
+    outcome a further deployment's column counts (``deploy_shielded_failure``: lower), or by
+    the scenarios of the rows (``Scenario.lower_is_better``); else higher is better."""
+    if column in _BY_COLUMN:
+        return _BY_COLUMN[column].lower_is_better
+    for outcome in OUTCOMES:
+        if column.endswith(f"_{outcome}") and f"deploy_{outcome}" in _BY_COLUMN:
+            return _BY_COLUMN[f"deploy_{outcome}"].lower_is_better
+    declared = {m for name in scenarios if name in registry()
+                for m in registry()[name].lower_is_better}
+    return column.removeprefix(EXTRA_PREFIX) in declared
+
+
 def extra_metrics(df: pd.DataFrame) -> list[Metric]:
     """Metrics only some scenarios or methods have (speed, the shield's interventions and its
     shielded deployment), shown where present."""
     cols = sorted(c for c in df.columns if c.startswith(EXTRA_PREFIX) and c not in _KNOWN
                   and not c.endswith(("_lo", "_hi", "_episodes")) and df[c].notna().any())
+    scenarios = sorted(set(df["scenario"].astype(str))) if "scenario" in df else []
     out = [Metric(c, c[len(EXTRA_PREFIX):].replace("_", " "), "{:.3f}",
-                  "crash" in c or "timeout" in c) for c in cols]
+                  lower_is_better(c, scenarios)) for c in cols]
     if "train_shield_rate" in df.columns and df["train_shield_rate"].notna().any():
         out.insert(0, Metric("train_shield_rate", "shield interventions", "{:.3f}", False))
     return out

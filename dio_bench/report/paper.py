@@ -73,11 +73,11 @@ CLAIMS = [
     Claim("α = 1 crashes less in training than RL alone at intermediate density (§7.2)", 0.1,
           "vs_none", "train_failure", "lower", 1.0),
     Claim("α = 1 is the least safe in deployment at minimal density (§7.4)", 0.05, "extreme",
-          "deploy_crash", "higher", 1.0),
+          "deploy_failure", "higher", 1.0),
     Claim("α = 0.5 deploys best at minimal density (§7.3)", 0.05, "extreme", "deploy_return",
           "higher", 0.5),
     Claim("α = 9 is the least safe in deployment at intermediate density (§7.4)", 0.1,
-          "extreme", "deploy_crash", "higher", 9.0),
+          "extreme", "deploy_failure", "higher", 9.0),
     Claim("α = 3 deploys better than RL alone at intermediate density (§7.3)", 0.1, "vs_none",
           "deploy_return", "higher", 3.0),
     Claim("DIO works with any RL algorithm: A2C (§1, §9)", 0.1, "algorithm", "train_failure",
@@ -242,7 +242,7 @@ def paper_format(df: pd.DataFrame, density: float) -> str:
     for alpha, (fm, fs, rm, rs) in PAPER_TABLES[density].items():
         ours = _dio_at(g, alpha) if not g.empty else g
         outcomes = " / ".join(_mean_sd(ours[c], "{:.3f}") if not ours.empty else "–"
-                              for c in ("deploy_success", "deploy_crash", "deploy_timeout"))
+                              for c in ("deploy_success", "deploy_failure", "deploy_timeout"))
         lines.append("| " + " | ".join([
             f"{alpha:g}", f"{fm:g} ± {fs:g}", f"{rm:.2f} ± {rs:.2f}",
             _mean_sd(ours["deploy_length"], "{:.1f}") if not ours.empty else "not run yet",

@@ -168,7 +168,7 @@ def deploy_crossing(model, scenario: Scenario, n_episodes: int, seed: int) -> li
             "outcome": outcome, "length": length,
             "return": float(np.mean(list(returns.values()))),
             "metrics": {"agent_success_rate": values.count(SUCCESS) / n,
-                        "agent_crash_rate": values.count(FAILURE) / n,
+                        "agent_failure_rate": values.count(FAILURE) / n,
                         "agent_timeout_rate": values.count(TIMEOUT) / n},
         })
     e.close()
