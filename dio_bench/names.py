@@ -6,6 +6,12 @@ from typing import Any
 
 from dio_bench.scenarios import registry
 
+#: what an arm is, in export columns: a section (the setting, and the learner with its
+#: settings at a budget) and, within it, the method, the rule pack it reads and its weight.
+#: The leaderboards' pages and the nightly's comparisons group rows by the same key.
+SECTION = ["name", "algo", "hyperparams", "budget", "frames"]
+ARM = ["method", "rules", "alpha", "tau"]
+
 
 def display_name(scenario: str, params: dict[str, Any]) -> str:
     """The registered scenario name, or family-<density> for a re-densitied one."""

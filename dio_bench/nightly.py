@@ -28,6 +28,8 @@ from pathlib import Path
 import pandas as pd
 
 from dio_bench.errors import DioError
+from dio_bench.names import ARM as ARM_IN_SECTION
+from dio_bench.names import SECTION
 
 BASELINE = Path("leaderboards/nightly")
 BENCH_BASELINE = Path("benchmarks/baseline/oracle")
@@ -40,8 +42,9 @@ BENCH_SELECT = "compiled_query or compiled_batch64"
 BENCH_FAIL = "median:100%"
 #: how far an arm's mean over seeds may move (either way) from the committed nightly's
 TOLERANCE = {"deploy_success": 0.15, "train_failure_rate": 0.10}
-#: what identifies an arm across nights (trial ids change with the code; arms do not)
-ARM = ["name", "budget", "method", "algo", "alpha", "tau"]
+#: what identifies an arm across nights: the leaderboards' arm key (trial ids change with the
+#: versions; arms do not)
+ARM = [*SECTION, *ARM_IN_SECTION]
 #: the environment variable of the slowed-oracle test hook (seconds added to every query)
 SLOW_ORACLE = "DIO_BENCH_SLOW_ORACLE"
 
@@ -92,9 +95,9 @@ def compare_results(current: pd.DataFrame, baseline: pd.DataFrame,
 
 
 def _label(arm) -> str:
-    name, budget, method, algo, alpha, tau = arm
-    weight = f"τ={tau:g}" if tau >= 0 else f"α={alpha:g}"
-    return f"{name} {algo} {method} {weight}"
+    a = dict(zip(ARM, arm))
+    weight = f"τ={a['tau']:g}" if a["tau"] >= 0 else f"α={a['alpha']:g}"
+    return f"{a['name']} {a['algo']} {a['method']} {weight}"
 
 
 def this_cpu() -> str:

@@ -26,7 +26,10 @@ BENCH_BASELINES = ROOT / "benchmarks" / "baseline" / "oracle"
 def nightly_rows():
     """Real rows of one scenario (the committed export), standing in for a night's export."""
     df = export.read(ROOT / "leaderboards" / "trials.csv")
-    return df[df["name"] == "gridworld-minimal"].reset_index(drop=True)
+    df = df[df["name"] == "gridworld-minimal"]
+    # a night runs one setting of the learner: the table's (the committed rows also hold a
+    # side-by-side run of the earlier PPO settings, other arms under the arm key)
+    return df[df["hyperparams"] == df["hyperparams"].mode()[0]].reset_index(drop=True)
 
 
 def test_the_same_results_pass_and_reproduce_exactly(nightly_rows):

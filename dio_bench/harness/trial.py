@@ -93,7 +93,7 @@ def run_trial(spec: TrialSpec, report: Callable[[int], None] | None = None,
     oracle = _oracle_of(model.get_env()) if methods.get(spec.method).queries_oracle else None
     summary["oracle"] = oracle.stats() if oracle is not None else None
     row = trial_row(spec, started, summary=summary, curves=monitor.curve, episodes=episodes,
-                    wall_s=time.perf_counter() - t0)
+                    wall_s=time.perf_counter() - t0, scenario=scenario)
     row["model"] = model_bytes(model)
     return row
 
@@ -118,9 +118,12 @@ def model_bytes(model) -> bytes:
 
 def trial_row(spec: TrialSpec, started: datetime, *, status: str = "done", error: str | None = None,
               summary: dict[str, Any] | None = None, curves: list | None = None,
-              episodes: list | None = None, wall_s: float | None = None) -> dict[str, Any]:
-    """The store row of a trial, finished or failed (``episodes`` go to their own table)."""
-    scenario = get(spec.scenario).with_params(**spec.params)
+              episodes: list | None = None, wall_s: float | None = None,
+              scenario: Scenario | None = None) -> dict[str, Any]:
+    """The store row of a trial, finished or failed (``episodes`` go to their own table).
+    ``scenario``: the trial's scenario at its parameters, where the caller has it (a spec
+    names its scenario only: specs cross process boundaries, scenarios hold code)."""
+    scenario = scenario or get(spec.scenario).with_params(**spec.params)
     return {
         "trial_id": spec.trial_id, "scenario": spec.scenario, "family": scenario.family,
         "params": dict(spec.params), "density": scenario.density, "method": spec.method,

@@ -19,6 +19,7 @@ from typing import Any, Sequence
 import numpy as np
 import pandas as pd
 
+from dio_bench.names import ARM, SECTION
 from dio_bench.report import stats
 from dio_bench.report.stats import ALPHA, Estimate
 from dio_bench.scenarios import OUTCOMES, registry
@@ -64,9 +65,7 @@ _KNOWN = {m.column for m in METRICS} | {
     *(f"deploy_{k}{s}" for k in OUTCOMES for s in ("", "_lo", "_hi"))}
 
 #: one section per scenario, algorithm with its settings, and budget (arms of other settings
-#: are never mixed into one cell)
-SECTION = ["name", "algo", "hyperparams", "budget", "frames"]
-ARM = ["method", "rules", "alpha", "tau"]
+#: are never mixed into one cell): the records' arm key (:mod:`dio_bench.names`)
 #: the baselines every arm is compared with: none, and penalty at the same weight
 BASELINES = ("none", "penalty")
 #: a Holm family is one question of the page: which arms differ from this baseline on this
