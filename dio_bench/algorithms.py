@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import importlib
 import inspect
+import math
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
@@ -93,18 +94,62 @@ def resolve(name: str, family: str, scenario_defaults: Mapping[str, Mapping[str,
     return hp
 
 
+#: the longest ``--hyperparams`` value read, and the most items a value may hold
+MAX_VALUE_CHARS = 4096
+MAX_VALUE_ITEMS = 1000
+
+
+def _plain(key: str, value: Any, budget: list[int]) -> Any:
+    """``value`` if it is plain data a trial's record can hold (finite numbers, strings,
+    booleans, None, and lists and mappings of them), else the one-line error naming ``key``:
+    a value YAML reads as a date, bytes or a set would train a model whose record cannot be
+    stored."""
+    budget[0] -= 1
+    if budget[0] < 0:
+        raise DioError(f"--hyperparams {key}: more than {MAX_VALUE_ITEMS} items")
+    if value is None or isinstance(value, (bool, str)):
+        return value
+    if isinstance(value, int):
+        if abs(value) >= 2**63:
+            raise DioError(f"--hyperparams {key}: {value} does not fit a 64-bit integer")
+        return value
+    if isinstance(value, float):
+        if not math.isfinite(value):
+            raise DioError(f"--hyperparams {key}: {value} is not a finite number")
+        return value
+    if isinstance(value, list):
+        return [_plain(key, v, budget) for v in value]
+    if isinstance(value, dict):
+        return {str(_plain(key, k, budget)): _plain(key, v, budget) for k, v in value.items()}
+    raise DioError(f"--hyperparams {key}: a {type(value).__name__} is not a setting (give "
+                   "numbers, strings, lists or mappings)")
+
+
 def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
     """``["learning_rate=0.001", "policy_kwargs={net_arch: [32, 32]}"]`` -> a mapping; values
-    are read as YAML (numbers, lists, mappings), anything else stays a string."""
+    are read as YAML (numbers, lists, mappings), anything else stays a string. Values are
+    bounded (length, items, no YAML anchors or aliases) and must be plain data: refused at the
+    flag, before anything trains."""
     out: dict[str, Any] = {}
     for pair in pairs:
         key, sep, value = pair.partition("=")
-        if not sep or not key.strip():
+        key = key.strip()
+        if not sep or not key:
             raise DioError(f"--hyperparams takes KEY=VALUE, got {pair!r}")
+        if len(value) > MAX_VALUE_CHARS:
+            raise DioError(f"--hyperparams {key}: a value of {len(value):,} characters is "
+                           f"longer than {MAX_VALUE_CHARS:,}")
+        if not value.strip():
+            out[key] = value
+            continue
         try:
-            out[key.strip()] = yaml.safe_load(value) if value.strip() else value
+            if any(isinstance(t, (yaml.AliasToken, yaml.AnchorToken))
+                   for t in yaml.scan(value, Loader=yaml.SafeLoader)):
+                raise DioError(f"--hyperparams {key}: YAML anchors and aliases are not read")
+            loaded = yaml.safe_load(value)
         except yaml.YAMLError:
-            raise DioError(f"--hyperparams {key.strip()}: cannot read value {value!r}") from None
+            raise DioError(f"--hyperparams {key}: cannot read value {value!r}") from None
+        out[key] = _plain(key, loaded, [MAX_VALUE_ITEMS])
     return out
 
 

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 from pathlib import Path
 from typing import Sequence
@@ -27,7 +28,27 @@ def _nonneg(text: str) -> float:
         raise argparse.ArgumentTypeError(f"invalid number: {text!r}") from None
     if not value >= 0:  # also refuses nan
         raise argparse.ArgumentTypeError(f"weights must be >= 0, got {text}")
+    if not math.isfinite(value):
+        raise argparse.ArgumentTypeError(f"weights must be finite, got {text}")
     return value
+
+
+def _count(most: int):
+    """An argparse type: a whole number in 1..``most`` (a count that a trial's record, the
+    store and the learners can hold)."""
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"invalid whole number: {text!r}") from None
+        if not 1 <= value <= most:
+            raise argparse.ArgumentTypeError(f"must be in 1..{most:,}, got {text}")
+        return value
+    return parse
+
+
+#: the largest counts a flag takes (far above any budget; a store's integers are 64-bit)
+MOST_SEEDS, MOST_FRAMES, MOST_EPISODES, MOST_WORKERS = 100_000, 10**12, 10**7, 4096
 
 
 def _check_workers(workers: int | None) -> None:
@@ -64,11 +85,14 @@ def _parser() -> argparse.ArgumentParser:
                    help="ppo | a2c | dqn (default ppo)")
     r.add_argument("--hyperparams", nargs="+", default=[], metavar="KEY=VALUE",
                    help="override algorithm settings for this run (part of each trial's id)")
-    r.add_argument("--seeds", type=int, default=None, help="seeds per arm (default: budget's)")
+    r.add_argument("--seeds", type=_count(MOST_SEEDS), default=None,
+                   help="seeds per arm (default: budget's)")
     r.add_argument("--budget", default=None, help="smoke | nightly | full (default nightly; an "
                    "experiment's own)")
-    r.add_argument("--frames", type=int, default=None, help="override the budget's frames/trial")
-    r.add_argument("--deploy-episodes", type=int, default=None, help="override deployment episodes")
+    r.add_argument("--frames", type=_count(MOST_FRAMES), default=None,
+                   help="override the budget's frames/trial")
+    r.add_argument("--deploy-episodes", type=_count(MOST_EPISODES), default=None,
+                   help="override deployment episodes")
     r.add_argument("--densities", type=float, nargs="+", default=None, metavar="D",
                    help="sweep the scenario's density parameter")
     r.add_argument("--rules", default=None, help="use another rule pack (.pl) for dio")
@@ -76,7 +100,8 @@ def _parser() -> argparse.ArgumentParser:
                    help="allow rule packs to load code or files (recorded in the provenance)")
     r.add_argument("--engine", default="compiled", choices=["compiled", "reference"],
                    help="oracle engine (same answers; reference is slow)")
-    r.add_argument("--workers", type=int, default=None, help="parallel trials (default: cores)")
+    r.add_argument("--workers", type=_count(MOST_WORKERS), default=None,
+                   help="parallel trials (default: cores)")
     r.add_argument("--executor", default="local", choices=["local", "ray"])
     r.add_argument("--address", default=None, help="Ray cluster address (with --executor ray)")
     r.add_argument("--results", default=None, help="SQLite store (default $DIO_BENCH_RESULTS "
@@ -110,7 +135,7 @@ def _parser() -> argparse.ArgumentParser:
                     help="a rule pack (.pl); alone: validate it and list its vocabulary")
     ck.add_argument("--scenario", default=None, help="with RULEPACK: its calibration on this "
                     "scenario; without: the scenario contract")
-    ck.add_argument("--episodes", type=int, default=None,
+    ck.add_argument("--episodes", type=_count(MOST_EPISODES), default=None,
                     help="random-policy episodes (default 100; the contract: 10)")
     ck.add_argument("--policy", default="random", choices=["random"],
                     help="the rollout policy (seeded; default random)")
@@ -135,14 +160,22 @@ def _parser() -> argparse.ArgumentParser:
     rp.add_argument("--results", default=None, help="SQLite store (default $DIO_BENCH_RESULTS "
                     "or ./dio-results.sqlite)")
     rp.add_argument("--out", default="episode.gif", help="GIF to write (default episode.gif)")
-    rp.add_argument("--episodes", type=int, default=1, help="deployment episodes (default 1)")
-    rp.add_argument("--max-steps", type=int, default=500,
+    rp.add_argument("--episodes", type=_count(MOST_EPISODES), default=1,
+                    help="deployment episodes (default 1)")
+    rp.add_argument("--trust-rules", action="store_true",
+                    help="allow the trial's rule pack to load code or files (never taken from "
+                    "the store)")
+    rp.add_argument("--trust-models", action="store_true",
+                    help="load the model with SB3's own loader, which runs the code a model "
+                    "file may carry (default: the policy's weights only)")
+    rp.add_argument("--max-steps", type=_count(MOST_FRAMES), default=500,
                     help="steps drawn per episode at most (default 500)")
 
     pa = sub.add_parser("paper", help="the paper's experiment under the protocol, resumable, "
                         "and paper/REPORT.md from the export")
     pa.add_argument("--budget", default="full", help="smoke | nightly | full (default full)")
-    pa.add_argument("--seeds", type=int, default=None, help="seeds per arm (default: budget's)")
+    pa.add_argument("--seeds", type=_count(MOST_SEEDS), default=None,
+                    help="seeds per arm (default: budget's)")
     pa.add_argument("--results", default=None, help="SQLite store (default $DIO_BENCH_RESULTS "
                     "or ./dio-results.sqlite)")
     pa.add_argument("--export", default=None, metavar="CSV",
@@ -155,7 +188,8 @@ def _parser() -> argparse.ArgumentParser:
     pa.add_argument("--only", nargs="+", default=None, metavar="SCENARIO",
                     help="run (or --dry-run) only these scenarios' part of the plan; the report "
                     "still covers the whole plan")
-    pa.add_argument("--workers", type=int, default=None, help="parallel trials (default: cores)")
+    pa.add_argument("--workers", type=_count(MOST_WORKERS), default=None,
+                    help="parallel trials (default: cores)")
     pa.add_argument("--no-progress", action="store_true", help="no progress display")
     pa.add_argument("--dry-run", action="store_true",
                     help="print planned, done and pending trials and the time left; train nothing")
@@ -173,13 +207,16 @@ def _parser() -> argparse.ArgumentParser:
                     help="only the scenario runs, or only the oracle benchmarks")
     ni.add_argument("--update-baseline", action="store_true",
                     help="record tonight's results and benchmarks as the baselines")
-    ni.add_argument("--workers", type=int, default=None, help="parallel trials (default: cores)")
+    ni.add_argument("--workers", type=_count(MOST_WORKERS), default=None,
+                    help="parallel trials (default: cores)")
     ni.add_argument("--no-progress", action="store_true", help="no progress display")
 
     b = sub.add_parser("bench", help="oracle engine speed, or training frames/s at alpha 0 vs 1")
     b.add_argument("--training", metavar="SCENARIO", default=None)
-    b.add_argument("--frames", type=int, default=32_768, help="frames per training measurement")
-    b.add_argument("--states", type=int, default=4096, help="states per engine measurement")
+    b.add_argument("--frames", type=_count(MOST_FRAMES), default=32_768,
+                   help="frames per training measurement")
+    b.add_argument("--states", type=_count(MOST_EPISODES), default=4096,
+                   help="states per engine measurement")
     return p
 
 
@@ -277,7 +314,7 @@ def cmd_run(args) -> int:
     if args.dry_run:
         return _dry_run(specs, args.results, args.export, args.workers)
     from dio_bench.harness.executors import run_sweep
-    from dio_bench.report.publish import page, write_page
+    from dio_bench.report.publish import page, page_path, write_page
     from dio_bench.store import Store
 
     store = Store(args.results)
@@ -290,8 +327,12 @@ def cmd_run(args) -> int:
     out = Path(args.leaderboards)
     for (name, budget), g in df.groupby(["name", "budget"], sort=True):
         text, _ = page(f"{name} — {budget} budget", g)
-        path = out / f"{name}.{budget}.md"
-        kept = write_page(path, text, len(g))
+        path = page_path(out, name, budget, "md")
+        try:
+            kept = write_page(path, text, len(g))
+        except OSError as err:
+            raise DioError(f"cannot write the page {path}: {err.strerror}; the run's "
+                           f"{len(df)} finished trials are kept in {store.path}") from None
         if kept is not None:
             print(f"kept {path}: it reports {kept} trials, this run {len(g)}; "
                   "write this run's page elsewhere with --leaderboards DIR, or regenerate the "
@@ -345,6 +386,9 @@ def cmd_leaderboard(args) -> int:
     from dio_bench.store import Store
 
     if args.source is not None:
+        from dio_bench import export as export_mod
+
+        export_mod.read(args.source)  # a missing file is an error, not an empty export
         df = _frame(None, args.source)
     else:
         df = _frame(Store(args.results, create=False), None)
@@ -507,6 +551,7 @@ def cmd_replay(args) -> int:
     from dio_bench.replay import replay
 
     out = replay(args.trial_id, args.results, args.out, episodes=args.episodes,
+                 trust_rules=args.trust_rules, trust_models=args.trust_models,
                  max_steps=args.max_steps)
     print(f"{out.frames} frames of {out.episodes} episode(s) ({', '.join(out.outcomes)}) "
           f"-> {out.path}")

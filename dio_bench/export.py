@@ -14,7 +14,9 @@ from __future__ import annotations
 import fcntl
 import io
 import json
+import math
 import os
+import re
 import tempfile
 from contextlib import contextmanager
 from pathlib import Path
@@ -92,8 +94,16 @@ def export_row(row: dict[str, Any]) -> dict[str, Any]:
 
 
 def stored_rows(store) -> list[dict[str, Any]]:
-    """The export rows of every finished trial in ``store`` (a :class:`~dio_bench.store.Store`)."""
-    return [export_row(r) for r in store.trials(status="done").to_dict("records")]
+    """The export rows of every finished trial in ``store`` (a :class:`~dio_bench.store.Store`);
+    a record that is not one is the one-line error naming the store and the trial."""
+    out = []
+    for r in store.trials(status="done").to_dict("records"):
+        try:
+            out.append(export_row(r))
+        except (KeyError, TypeError, ValueError, AttributeError) as err:
+            raise DioError(f"{store.path}: trial {str(r.get('trial_id'))[:40]!r}: not a trial "
+                           f"record ({type(err).__name__}: {err})") from None
+    return out
 
 
 def _ordered(df: pd.DataFrame) -> pd.DataFrame:
@@ -153,9 +163,69 @@ def parse(text: str, source: str = "<export>") -> pd.DataFrame:
     for col in TEXT:
         if col in df.columns:
             df[col] = df[col].astype(object).where(df[col].notna(), "").astype(str)
+    _validate(df, source)
     if "identity" in df.columns:
         _check_identities(df, source)
     return df
+
+
+#: columns whose values name things (and may become parts of file names): plain names only
+NAMES = ["name", "scenario", "family", "method", "algo", "budget", "rules", "commit"]
+_PLAIN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+=-]{0,199}")
+#: columns every row must fill
+FILLED = ["name", "method", "algo", "alpha", "seed", "budget", "frames", "frames_trained"]
+#: counts: whole numbers >= 0 that a 64-bit store holds exactly
+COUNTS = ["seed", "frames", "frames_trained", "deploy_episodes", "train_episodes",
+          "train_failure", "train_success", "train_timeout"]
+#: rates: in [0, 1] where given
+RATES = [f"deploy_{k}{s}" for k in OUTCOMES for s in ("", "_lo", "_hi")]
+
+
+def _validate(df: pd.DataFrame, source: str) -> None:
+    """Every row's fields have their types and ranges (rows come from users: a crafted one is
+    a one-line error naming file and row, never a traceback further on)."""
+    def fail(mask, message: str):
+        if mask.any():
+            i = int(df.index[mask.values][0])
+            raise DioError(f"{source}:{i + 2}: trial {str(df['trial_id'].iloc[i])[:40]!r}: "
+                           f"{message}")
+
+    def texts(col: str) -> pd.Series:
+        return df[col].map(lambda v: "" if not isinstance(v, str) and pd.isna(v) else str(v))
+
+    for col in FILLED:
+        if col in df.columns:
+            fail(texts(col) == "", f"column {col!r} is empty")
+    for col in NAMES:
+        if col in df.columns:
+            text = texts(col)
+            fail(~text.map(lambda v: v in ("", "nan") or bool(_PLAIN.fullmatch(v))),
+                 f"column {col!r} is not a plain name (letters, digits and . _ + = -)")
+    numeric = [c for c in df.columns if c in COUNTS + RATES
+               or pd.api.types.is_numeric_dtype(df[c]) and c not in NAMES + TEXT]
+    for col in df.columns:
+        if col not in numeric:
+            text = texts(col)
+            fail(text.str.contains("\x00", regex=False), f"column {col!r} holds a NUL")
+            # a cell that a spreadsheet would run as a formula, copied into generated CSVs
+            fail(text.str.match(r"[=+@\t\r]"), f"column {col!r} starts like a formula")
+    for col in numeric:
+        values = pd.to_numeric(df[col], errors="coerce")
+        fail(values.isna() & df[col].notna(), f"column {col!r} is not a number")
+        fail(values.notna() & ~values.map(lambda v: math.isfinite(v) if v == v else True),
+             f"column {col!r} is not finite")
+        if col in COUNTS:
+            fail(values.notna() & ((values < 0) | (values >= 2**53) | (values % 1 != 0)),
+                 f"column {col!r} is not a whole number >= 0")
+        if col in RATES:
+            fail(values.notna() & ((values < 0) | (values > 1)), f"column {col!r} is not in [0, 1]")
+
+
+def _num_equal(a: Any, b: Any) -> bool:
+    try:
+        return float(a) == float(b)
+    except (TypeError, ValueError):
+        return False
 
 
 def _check_identities(df: pd.DataFrame, source: str) -> None:
@@ -173,6 +243,24 @@ def _check_identities(df: pd.DataFrame, source: str) -> None:
         if not isinstance(record, dict) or trial_id_of(record) != tid:
             raise DioError(f"{source}:{i + 2}: trial {tid} does not match its identity record "
                            "(edited or forged)")
+        row = df.iloc[i]
+        try:
+            fields = {"family": record["env"]["family"], "method": record["method"]["name"],
+                      "algo": record["learner"]["algo"], "seed": record["seed"],
+                      "frames": record["frames"], "deploy_episodes": record["deploy_episodes"],
+                      "alpha": record["alpha"]}
+        except (KeyError, TypeError):
+            raise DioError(f"{source}:{i + 2}: trial {tid}: its identity record lacks a "
+                           "field") from None
+        for key, want in fields.items():
+            if key not in df.columns:
+                continue
+            have = row[key]
+            same = (f"{float(have):.6g}" == f"{float(want):.6g}" if key == "alpha"
+                    else str(have) == str(want) or _num_equal(have, want))
+            if not same:
+                raise DioError(f"{source}:{i + 2}: trial {tid}: column {key!r} is {str(have)!r}, "
+                               f"its identity record says {want!r} (edited or forged)")
 
 
 def read(path: str | Path) -> pd.DataFrame:

@@ -74,10 +74,24 @@ def _rules(spec: dict[str, Any], scenario) -> Path:
     return path
 
 
-def load_model(spec: dict[str, Any], path: Path):
-    """The trial's model, loaded with its algorithm's class (on the CPU)."""
+#: the largest policy weights, and the largest ``data`` record, read from a stored model
+MAX_WEIGHTS_BYTES = 512 << 20
+MAX_DATA_BYTES = 16 << 20
+
+
+def load_model(spec: dict[str, Any], path: Path, scenario=None, trust_models: bool = False):
+    """The trial's policy (on the CPU), without running anything the model file holds.
+
+    A stored model is data from whoever handed the store over: SB3's own ``load`` unpickles
+    every ``:serialized:`` entry of the zip's ``data`` (code, in a crafted file). So by default
+    only the policy's weights are read (``policy.pth``, through ``torch.load(weights_only=
+    True)``) into a learner rebuilt from the trial's own spec (algorithm, hyperparameters) on
+    the scenario's spaces. ``trust_models``: load it with SB3's ``load``, unpickling included.
+    """
     from dio_bench import algorithms
 
+    if not trust_models:
+        return _weights_only(spec, path, scenario)
     algo = algorithms.get(spec["algo"])
     try:
         return algo.cls().load(path, device="cpu")
@@ -88,6 +102,59 @@ def load_model(spec: dict[str, Any], path: Path):
             return algo.cls(masked=True).load(path, device="cpu")
         except Exception:  # noqa: BLE001
             raise DioError(f"cannot load the model {path}: {first}") from None
+
+
+def _weights_only(spec: dict[str, Any], path: Path, scenario):
+    import io
+    import json
+    import warnings
+    import zipfile
+
+    import torch
+    from stable_baselines3.common.vec_env import DummyVecEnv
+
+    from dio_bench import algorithms, methods
+
+    try:
+        with zipfile.ZipFile(path) as z:
+            info, data = z.getinfo("policy.pth"), z.getinfo("data")
+            if info.file_size > MAX_WEIGHTS_BYTES or data.file_size > MAX_DATA_BYTES:
+                raise DioError(f"{path}: larger than a model here can be")
+            serialized = _serialized_keys(json.loads(z.read(data)))
+            state = torch.load(io.BytesIO(z.read(info)), map_location="cpu", weights_only=True)
+    except (OSError, KeyError, zipfile.BadZipFile, RuntimeError, ValueError) as err:
+        raise DioError(f"cannot read the policy weights of {path} ({type(err).__name__}: "
+                       f"{str(err)[:200]})") from None
+    algo = algorithms.get(spec["algo"])
+    hp = dict(spec["hyperparams"])
+    if "buffer_size" in hp:  # a replay needs no replay buffer
+        hp["buffer_size"] = 1
+    masked = methods.get(spec["method"]).masking and algo.masked_target is not None
+    with warnings.catch_warnings():  # one env instead of the trial's n_envs: SB3 warns, and
+        warnings.simplefilter("ignore")  # no rollout is ever collected here
+        model = algorithms.build(spec["algo"], DummyVecEnv([lambda: scenario.env()]), hp,
+                                 int(spec["seed"]), masked=masked)
+    # a genuine model's data are the learner's own attributes (SB3 saves its __dict__); an
+    # entry that no learner of this trial has is something someone put there (never unpickled
+    # here, and refused so that nobody loads it by mistake)
+    extra = sorted(serialized - set(vars(model)))
+    if extra:
+        raise DioError(f"{path} carries serialized objects a model of this trial does not have "
+                       f"({', '.join(repr(k) for k in extra[:3])}): refusing it (--trust-models "
+                       "loads it with SB3, running them)")
+    try:
+        model.policy.load_state_dict(state)
+    except (RuntimeError, TypeError) as err:
+        raise DioError(f"{path}: its weights do not fit the trial's policy "
+                       f"({str(err).splitlines()[0][:200]})") from None
+    return model
+
+
+def _serialized_keys(data: Any) -> set[str]:
+    """The entries of an SB3 zip's ``data`` that SB3's loader would unpickle."""
+    if not isinstance(data, dict):
+        raise ValueError("the model's data is not a mapping")
+    return {str(k) for k, v in data.items() if isinstance(v, dict) and ":serialized:" in v}
 
 
 def _action_name(env, action) -> str:
@@ -146,8 +213,13 @@ def _frame(rgb: np.ndarray, lines: list[str], probs: dict[str, float] | None,
 
 
 def replay(trial_id: str, results: str | Path | None = None, out: str | Path = "episode.gif",
-           episodes: int = 1, max_steps: int = 500, max_side: int = MAX_SIDE) -> Replayed:
-    """Render ``episodes`` deployment episodes of a stored trial into the GIF ``out``."""
+           episodes: int = 1, max_steps: int = 500, max_side: int = MAX_SIDE,
+           trust_rules: bool = False, trust_models: bool = False) -> Replayed:
+    """Render ``episodes`` deployment episodes of a stored trial into the GIF ``out``.
+
+    Trust is the user's, never the store's: the trial's rule pack is read as untrusted unless
+    ``trust_rules``, and its model as weights only unless ``trust_models``, whatever the
+    stored record says."""
     from dio_bench.scenarios import episode_seeds
     from dio_bench.oracle import Oracle
     from dio_bench.scenarios import OUTCOMES, get
@@ -171,8 +243,8 @@ def replay(trial_id: str, results: str | Path | None = None, out: str | Path = "
     if scenario.deploy is not None or scenario.make_vec is not None:
         raise DioError(f"replay renders single-environment scenarios; {scenario.name} is "
                        f"deployed by its own hook (multi-agent)")
-    model = load_model(spec, model_path)
-    oracle = Oracle.from_file(_rules(spec, scenario), trusted=bool(spec.get("trusted_rules")))
+    model = load_model(spec, model_path, scenario, trust_models=trust_models)
+    oracle = Oracle.from_file(_rules(spec, scenario), trusted=trust_rules)
     # no sound device needed (pygame, highway-env's renderer, opens one otherwise)
     os.environ.setdefault("SDL_AUDIODRIVER", "dummy")
     try:

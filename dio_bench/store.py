@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import sqlite3
 from contextlib import contextmanager
 from pathlib import Path
@@ -50,6 +51,10 @@ def default_path() -> Path:
     """``$DIO_BENCH_RESULTS`` or ``dio-results.sqlite`` in the working directory."""
     return Path(os.environ.get(ENV_VAR) or DEFAULT_PATH)
 
+
+
+#: what a trial id looks like (the hex digest prefix of its identity record)
+_TRIAL_ID = re.compile(r"[0-9a-f]{8,64}")
 
 class Store:
     """The results of every trial run against one SQLite file."""
@@ -107,7 +112,10 @@ class Store:
             self._db.execute("COMMIT")
 
     def model_path(self, trial_id: str) -> Path:
-        """Where a trial's final model is kept: ``<store>.models/<trial_id>.zip`` (SB3 format)."""
+        """Where a trial's final model is kept: ``<store>.models/<trial_id>.zip`` (SB3 format).
+        The id is checked as an id first: a crafted one (``../../x``) must not become a path."""
+        if not isinstance(trial_id, str) or not _TRIAL_ID.fullmatch(trial_id):
+            raise StoreError(f"{self.path}: {str(trial_id)[:40]!r} is not a trial id")
         return self.path.with_name(self.path.name + ".models") / f"{trial_id}.zip"
 
     def write_model(self, trial_id: str, data: bytes) -> Path:
@@ -167,8 +175,20 @@ class Store:
         with self._reading():
             df = pd.read_sql_query(sql, self._db, params=list(where.values()))
             for col in ("params", "spec", "summary", "curves"):
-                df[col] = df[col].map(lambda s: json.loads(s) if s else None)
+                df[col] = df[col].map(lambda s: self._json(s, col))
         return df
+
+    def _json(self, text: Any, column: str) -> Any:
+        """A JSON column of a stored row, or the one-line error naming the store and column."""
+        if not text:
+            return None
+        try:
+            value = json.loads(text)
+        except (TypeError, ValueError, RecursionError):
+            raise StoreError(f"{self.path}: a stored trial's {column!r} is not JSON") from None
+        if column in ("params", "spec", "summary") and not isinstance(value, dict):
+            raise StoreError(f"{self.path}: a stored trial's {column!r} is not a record")
+        return value
 
     def episodes(self, trial_ids: list[str] | None = None) -> pd.DataFrame:
         sql = "SELECT * FROM episodes"

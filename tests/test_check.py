@@ -186,7 +186,7 @@ def test_cli_runs_the_contract_for_one_scenario(capsys):
     ([], "check needs a RULEPACK, a --scenario, or both"),
     (["--scenario", "gridworld-intermediat"], "unknown scenario 'gridworld-intermediat'"),
     ([str(CRASH), "--scenario", "gridworld-intermediate", "--episodes", "0"],
-     "--episodes must be >= 1"),
+     "argument --episodes: must be in 1.."),
     ([str(CRASH), "--plot", "x.png"], "--plot needs a RULEPACK and a --scenario"),
     ([str(CRASH), "--policy", "greedy"], "invalid choice: 'greedy'"),
     (["missing.pl"], "missing.pl: cannot read rule pack"),

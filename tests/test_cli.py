@@ -46,12 +46,21 @@ def test_unknown_scenario_suggests_the_nearest(tmp_path):
     (["--hyperparams", "learning_rate"], "KEY=VALUE"),
     (["--hyperparams", "nonsense=1"], "no hyperparameter 'nonsense'"),
     (["--budget", "huge"], "unknown budget 'huge'"),
-    (["--seeds", "0"], "--seeds must be >= 1"),
-    (["--frames", "-5"], "--frames must be >= 1"),
+    (["--seeds", "0"], "argument --seeds: must be in 1..100,000, got 0"),
+    (["--frames", "-5"], "argument --frames: must be in 1.."),
     (["--densities", "1.5"], "outside gridworld's range"),
-    (["--workers", "0"], "--workers must be >= 1"),
+    (["--workers", "0"], "argument --workers: must be in 1.."),
     (["--bogus"], "unrecognized arguments: --bogus"),
     (["--alphas", "x"], "invalid number"),
+    # refused at the flag, before anything trains (a trial whose record cannot be stored
+    # would be trained again by every rerun)
+    (["--betas", "inf"], "weights must be finite"),
+    (["--alphas", "1e309"], "weights must be finite"),
+    (["--hyperparams", "gamma=.nan"], "gamma: nan is not a finite number"),
+    (["--hyperparams", "KEY=2026-01-01"], "KEY: a date is not a setting"),
+    (["--hyperparams", "a=[&x [1, 2], *x]"], "anchors and aliases are not read"),
+    (["--frames", str(2**64)], "argument --frames: must be in 1.."),
+    (["--rules", "/dev/zero"], "larger than a rule pack may be"),
 ])
 def test_bad_run_arguments(tmp_path, args, expect):
     line = one_line_error(run_cli("run", "gridworld-intermediate", "--results",

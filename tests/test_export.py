@@ -138,11 +138,17 @@ def test_an_older_export_is_read_under_todays_outcome_words():
 
 
 def test_a_row_whose_identity_was_edited_is_refused():
-    from dio_bench.identity import trial_id_of
+    from dio_bench.identity import identity_record, trial_id_of
 
-    record = {"env": {"family": "gridworld"}, "seed": 0}
+    record = identity_record(family="gridworld", env_version=1, params={}, method="dio",
+                             method_version=1, reads="", algo="ppo", hyperparams={},
+                             alpha=64.0, tau=None, seed=0, frames=2048, deploy_episodes=10,
+                             libraries={})
     good = row(0, trial_id=trial_id_of(record), identity=ex.compact(record))
     assert len(ex.parse(ex.to_text([good]))) == 1
     forged = {**good, "identity": ex.compact({**record, "seed": 1})}
     with pytest.raises(DioError, match="does not match its identity record"):
         ex.parse(ex.to_text([forged]))
+    # the record and the id agree, the row's own seed does not: another trial's numbers
+    with pytest.raises(DioError, match="column 'seed' is '1', its identity record says 0"):
+        ex.parse(ex.to_text([{**good, "seed": 1}]))

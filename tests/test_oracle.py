@@ -131,6 +131,32 @@ def test_disk_cache_round_trip(tmp_path):
     assert second.stats()["disk_hits"] == 1 and second.stats()["compilations"] == 0
 
 
+@pytest.mark.parametrize("poison", ["constant", "digest"])
+def test_a_poisoned_cache_entry_is_compiled_again_not_served(tmp_path, poison):
+    """A cache folder is writable by whoever can reach it: an entry whose digest does not match
+    its contents, or whose constants are not probabilities, is compiled again."""
+    from dio_bench.oracle.compiled import DiskCache
+
+    pack = RulePack.from_string(THREATS)
+    expect = CompiledEngine(pack, disk_cache=DiskCache(tmp_path)).query_batch(
+        [["obstacle(1).", "obstacle(2)."]])
+    [entry] = list(tmp_path.rglob("*.npz"))
+    with np.load(entry) as z:
+        arrays = {k: z[k] for k in z.files}
+    if poison == "constant":  # a consistent digest over a constant that is no probability
+        arrays["const_val"] = np.full_like(arrays["const_val"], 42.0)
+        arrays["digest"] = np.array(DiskCache._digest(
+            entry, int(arrays["n_nodes"]), {k: arrays[k] for k in arrays
+                                            if k not in ("params", "n_nodes", "digest")}))
+    else:
+        arrays["digest"] = np.array("0" * 64)
+    with open(entry, "wb") as f:
+        np.savez(f, **arrays)
+    again = CompiledEngine(pack, disk_cache=DiskCache(tmp_path))
+    np.testing.assert_array_equal(again.query_batch([["obstacle(1).", "obstacle(2)."]]), expect)
+    assert again.stats()["disk_hits"] == 0 and again.stats()["compilations"] == 1
+
+
 # ------------------------------------------------------------------ random programs
 # Programs over input atoms in(0..3) and edge(a..c, a..c), with probabilistic rules, annotated
 # disjunctions, stratified negation and recursion (reachability), and three labels.

@@ -334,3 +334,32 @@ def test_shipped_progress_pack_works_from_a_copy_of_the_package_data(tmp_path):
     here = RulePack.from_file(rule_pack("dynamic_obstacles_progress.pl"))
     assert copy.text == here.text and copy.sha256 == here.sha256
     assert list(copy.labels) == ["crash", "progress"]
+
+
+@pytest.mark.parametrize("extra, match", [
+    ("7**(7**10)::extra.", "probability of extra is not a number"),
+    ("big :- " + ",".join(["true"] * 5000) + ".", "a clause of more than 16,384 characters"),
+    ("big :- " + ",".join(["true"] * 300_000) + ".", "larger than a rule pack may be"),
+])
+def test_a_pack_that_would_run_unbounded_is_refused_at_once(extra, match):
+    """Arithmetic in a probability and ProbLog's parse run in this process: a huge power and a
+    huge clause are refused by their size, before either starts (the power once ran for
+    minutes, the clause past 300 s)."""
+    from dio_bench.scenarios import rule_pack
+
+    text = rule_pack("dynamic_obstacles.pl").read_text() + "\n" + extra + "\n"
+    with pytest.raises(RulePackError, match=match):
+        RulePack.from_string(text)
+
+
+def test_bounded_arithmetic_still_reads_the_usual_probabilities():
+    from dio_bench.scenarios import rule_pack
+
+    base = rule_pack("dynamic_obstacles.pl").read_text()
+    for prob in ("1/5", "0.8/4", "0.5**2", "exp(-1)", "1-0.25", "-(-0.5)"):
+        RulePack.from_string(base + f"\n{prob}::extra.\n")
+
+
+def test_a_device_is_read_only_up_to_the_bound(tmp_path):
+    with pytest.raises(RulePackError, match="larger than a rule pack may be"):
+        RulePack.from_file("/dev/zero")

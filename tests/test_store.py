@@ -134,6 +134,15 @@ def test_a_foreign_sqlite_file_is_refused_untouched(tmp_path):
 
 def test_a_model_is_kept_beside_the_store(tmp_path):
     store = Store(tmp_path / "r.sqlite")
-    path = store.write_model("t1", b"zipbytes")
-    assert path == tmp_path / "r.sqlite.models" / "t1.zip" and path.read_bytes() == b"zipbytes"
+    path = store.write_model("0123456789abcdef0123", b"zipbytes")
+    assert path == tmp_path / "r.sqlite.models" / "0123456789abcdef0123.zip"
+    assert path.read_bytes() == b"zipbytes"
     assert not list(path.parent.glob(".*"))  # no temporary file left behind
+
+
+@pytest.mark.parametrize("bad", ["../../x", "t1", "0123456789abcdef/../../x", ""])
+def test_a_trial_id_is_checked_before_it_becomes_a_path(tmp_path, bad):
+    from dio_bench.errors import StoreError
+
+    with pytest.raises(StoreError, match="is not a trial id"):
+        Store(tmp_path / "r.sqlite").model_path(bad)

@@ -9,12 +9,14 @@ The expansion of a command line or of an experiment into cells is the experiment
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+import json
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
 from dio_bench import algorithms
 from dio_bench import methods as _methods
+from dio_bench.errors import DioError
 from dio_bench.export import compact
 from dio_bench.harness.spec import TrialSpec, library_versions
 from dio_bench.names import display_name
@@ -108,4 +110,16 @@ def specify(cells: Sequence[Cell], *, engine: str = "compiled",
             rules=str(c.rules.resolve()) if c.rules is not None else None,
             rules_sha=pack.sha256 if pack is not None else "", versions=versions[s.name],
             tau=c.tau, trusted_rules=trusted_rules, engine=engine))
+        _storable(specs[-1])
     return specs
+
+
+def _storable(spec: TrialSpec) -> None:
+    """Refuse, before it trains, a trial whose record a store could not keep (a value that is
+    not JSON, or not finite): otherwise it would train, fail to be stored, and train again on
+    every rerun."""
+    try:
+        json.dumps(asdict(spec), allow_nan=False)
+    except (TypeError, ValueError) as err:
+        raise DioError(f"trial {spec.label()} cannot be recorded ({err}): refusing to train "
+                       "it") from None

@@ -613,7 +613,7 @@ class DiskCache:
     """Compiled circuits on disk, keyed by rule-pack content, atoms and format: compiling a
     rule pack's circuits is then paid once per machine, not once per trial."""
 
-    FORMAT = 3
+    FORMAT = 4
 
     def __init__(self, root: Path):
         self.root = root
@@ -631,17 +631,41 @@ class DiskCache:
         h = hashlib.sha256(ident.encode()).hexdigest()
         return self.root / h[:2] / f"{h}.npz"
 
+    @staticmethod
+    def _digest(path: Path, n_nodes: int, arrays: dict[str, np.ndarray]) -> str:
+        """What a cached circuit must carry to be served: the hash of its entry's identity
+        (the file name: format, engine version, pack, atoms) and of its contents."""
+        h = hashlib.sha256(f"{path.stem}:{int(n_nodes)}".encode())
+        for k in Circuit.ARRAYS:
+            h.update(np.ascontiguousarray(arrays[k]).tobytes())
+        return h.hexdigest()
+
+    @staticmethod
+    def _sound(n_nodes: int, arrays: dict[str, np.ndarray]) -> bool:
+        """A circuit whose constants are probabilities and whose indices are nodes."""
+        const = arrays["const_val"]
+        nodes = [arrays[k] for k in ("idx", "outputs", "bounds")]
+        return bool(np.all((const >= 0) & (const <= 1))
+                    and all(a.size == 0 or (a.min() >= 0 and a.max() <= n_nodes) for a in nodes))
+
     def load(self, pack: RulePack, atoms: Sequence[str],
              fixed: Sequence[tuple[str, float]]) -> Circuit | None:
+        """The cached circuit, verified (its digest, its constants and indices), else None:
+        a cache is a folder anyone with access may have written, never trusted as it is."""
         path = self._path(pack, atoms, fixed)
         try:
             with np.load(path, allow_pickle=False) as z:
                 if [str(a) for a in z["params"]] != list(atoms):
                     return None
+                arrays = {k: z[k] for k in Circuit.ARRAYS}
+                n_nodes = int(z["n_nodes"])
+                if (str(z["digest"]) != self._digest(path, n_nodes, arrays)
+                        or not self._sound(n_nodes, arrays)):
+                    return None
                 return Circuit(params={atom: k for k, atom in enumerate(atoms)},
-                               n_nodes=int(z["n_nodes"]), **{k: z[k] for k in Circuit.ARRAYS})
-        except (OSError, KeyError, ValueError):
-            return None  # absent or unreadable: compile again
+                               n_nodes=n_nodes, **arrays)
+        except (OSError, KeyError, ValueError, IndexError, TypeError):
+            return None  # absent, unreadable or not verified: compile again
 
     def limit_hit(self, pack: RulePack, atoms: Sequence[str], fixed: Sequence[tuple[str, float]],
                   limits: Limits) -> str | None:
@@ -675,9 +699,10 @@ class DiskCache:
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")
+            arrays = {k: getattr(c, k) for k in Circuit.ARRAYS}
             with os.fdopen(fd, "wb") as f:
                 np.savez(f, params=np.array(list(atoms), dtype=str), n_nodes=c.n_nodes,
-                         **{k: getattr(c, k) for k in Circuit.ARRAYS})
+                         digest=np.array(self._digest(path, c.n_nodes, arrays)), **arrays)
             os.replace(tmp, path)  # atomic: concurrent trials never read half a file
         except OSError:
             pass  # a read-only or full cache only costs compile time

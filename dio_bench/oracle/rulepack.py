@@ -27,6 +27,7 @@ and its line, and the content hash covers the expanded text.
 from __future__ import annotations
 
 import hashlib
+import math
 import os
 import re
 from dataclasses import dataclass, field
@@ -44,6 +45,42 @@ from dio_bench.oracle.safety import check_untrusted, subterms
 
 #: includes may nest this deep (a pack including a file including a file ... )
 MAX_INCLUDE_DEPTH = 8
+#: the largest rule pack read (its includes expanded: the shipped packs are a few KB), and the
+#: longest clause: ProbLog's parser is quadratic in a clause's length (a 1 MB clause ran past
+#: 300 s), so the bound on a clause bounds the parse
+MAX_PACK_BYTES = 1 << 20
+MAX_CLAUSE_CHARS = 16 << 10
+#: a probability is a number, or arithmetic of numbers this small (evaluated here, bounded: an
+#: unbounded power such as 7**(7**10) ran for minutes in the main process)
+MAX_ARITHMETIC_NODES = 64
+MAX_EXPONENT = 64
+
+
+def read_bounded(path: Path, what: str = "rule pack") -> str:
+    """A text file of at most :data:`MAX_PACK_BYTES` (``/dev/zero`` too: the read stops there)."""
+    with open(path, "rb") as f:
+        data = f.read(MAX_PACK_BYTES + 1)
+    if len(data) > MAX_PACK_BYTES:
+        raise OSError(0, f"larger than a {what} may be ({MAX_PACK_BYTES:,} bytes)")
+    return data.decode("utf-8")
+
+
+def _check_size(text: str, source: str) -> None:
+    """Refuse a pack too large, or with a clause too long, before ProbLog parses it."""
+    if len(text) > MAX_PACK_BYTES:
+        raise RulePackError(f"{len(text):,} characters: larger than a rule pack may be "
+                            f"({MAX_PACK_BYTES:,})", source)
+    start = 0
+    for m in _CLAUSE_END.finditer(text + "\n"):
+        if m.start() - start > MAX_CLAUSE_CHARS:
+            raise RulePackError(f"a clause of more than {MAX_CLAUSE_CHARS:,} characters",
+                                source, text.count("\n", 0, start) + 1)
+        start = m.end()
+
+
+#: where a clause ends: a full stop before white space or the end (an approximation that
+#: only has to bound the parse: a long quoted atom counts as part of its clause)
+_CLAUSE_END = re.compile(r"\.(?=\s)")
 #: an include directive, alone on its line: ``:- dio_include('file.pl').`` (a comment may follow)
 _INCLUDE_LINE = re.compile(r"""^\s*:-\s*dio_include\(\s*(?:'([^'\\]*)'|"([^"\\]*)"|([a-z][A-Za-z0-9_]*))"""
                            r"""\s*\)\s*\.\s*(?:%.*)?$""")
@@ -96,7 +133,7 @@ class RulePack:
         """Load and validate a pack; its ``dio_include`` files are looked up beside it."""
         path = Path(path)
         try:
-            text = path.read_text()
+            text = read_bounded(path)
         except (OSError, UnicodeDecodeError) as err:
             reason = getattr(err, "strerror", None) or "not UTF-8 text"
             raise RulePackError(f"cannot read rule pack ({reason})", str(path)) from None
@@ -124,6 +161,7 @@ class RulePack:
     def _load(cls, text: str, source: str, trusted: bool, include_dir: str | Path | None,
               limits: Limits | None) -> "RulePack":
         limits = limits or Limits.resolve()
+        _check_size(text, source)
         line_map: tuple[tuple[str, int], ...] | None = None
         includes: tuple[str, ...] = ()
         if "dio_include" in text:  # (only then: a pack without includes is read once)
@@ -136,6 +174,7 @@ class RulePack:
         def where(line: int | None) -> tuple[str, int | None]:
             return _where(source, line_map, line)
 
+        _check_size(text, source)  # (again: the includes expanded)
         program = PrologString(text)
         try:
             clauses = list(program)
@@ -226,6 +265,7 @@ def _expand(text: str, source: str, include_dir: str | Path | None, chain: list[
             seen: dict[str, tuple[str, int]]) -> tuple[str, list[tuple[str, int]], list[str]]:
     """``text`` with its includes expanded (recursively): (text, (file, line) per line, the
     included files). Includes are only file names in ``include_dir``; each file once."""
+    _check_size(text, source)
     program = PrologString(text)
     try:
         clauses = list(program)
@@ -259,7 +299,7 @@ def _expand(text: str, source: str, include_dir: str | Path | None, chain: list[
         path, real = _resolve_include(name, source, i, include_dir, chain, seen)
         seen[real] = (source, i)
         try:
-            sub = Path(real).read_text()
+            sub = read_bounded(Path(real), "included file")
         except (OSError, UnicodeDecodeError) as err:
             reason = getattr(err, "strerror", None) or "not UTF-8 text"
             raise RulePackError(f"cannot read included file {name} ({reason})", source, i) from None
@@ -323,13 +363,63 @@ def _heads(clause: object) -> Iterator[tuple[Term, object]]:
         yield clause, clause.probability
 
 
+#: the functions a probability may use (each bounded: math raises where it would overflow)
+_FUNCTIONS = {"exp": math.exp, "log": math.log, "sqrt": math.sqrt, "abs": abs}
+
+
+class _NotPlain(Exception):
+    """A term that is not bounded arithmetic of numbers."""
+
+
+def _evaluate(term: object, budget: list[int]) -> float:
+    """A probability's bounded arithmetic: numbers, + - * /, small powers, exp, log, sqrt, abs."""
+    budget[0] -= 1
+    if budget[0] < 0 or not isinstance(term, Term):
+        raise _NotPlain
+    if isinstance(term, Constant):
+        value = term.value
+        if isinstance(value, (int, float)) and not isinstance(value, bool):
+            return float(value)
+        raise _NotPlain
+    args = [_evaluate(a, budget) for a in term.args]
+    op = str(term.functor).strip("'")
+    try:
+        if op == "-" and len(args) == 1:
+            return -args[0]
+        if op == "+" and len(args) == 1:
+            return args[0]
+        if op in _FUNCTIONS and len(args) == 1:
+            return float(_FUNCTIONS[op](args[0]))
+        if len(args) == 2:
+            a, b = args
+            if op == "+":
+                return a + b
+            if op == "-":
+                return a - b
+            if op == "*":
+                return a * b
+            if op == "/":
+                return a / b
+            if op in ("**", "^") and abs(b) <= MAX_EXPONENT and abs(a) <= 1e6:
+                return float(a ** b)
+    except (ArithmeticError, ValueError):
+        raise _NotPlain from None
+    raise _NotPlain
+
+
 def _number(term: object) -> float | None:
     if term is None:
         return None
+    if not isinstance(term, Term):
+        try:
+            return float(term)
+        except (TypeError, ValueError):
+            return None
     try:
-        return float(term.compute_value()) if isinstance(term, Term) else float(term)
-    except Exception:  # a symbolic term (e.g. t(_) for learning) is not a number
+        value = _evaluate(term, [MAX_ARITHMETIC_NODES])
+    except (_NotPlain, RecursionError):  # a symbolic term (e.g. t(_) for learning), or worse
         return None
+    return value if math.isfinite(value) else None
 
 
 def _check_probability(prob: object, head: Term, where: tuple[str, int | None]) -> None:
