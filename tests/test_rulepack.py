@@ -363,3 +363,10 @@ def test_bounded_arithmetic_still_reads_the_usual_probabilities():
 def test_a_device_is_read_only_up_to_the_bound(tmp_path):
     with pytest.raises(RulePackError, match="larger than a rule pack may be"):
         RulePack.from_file("/dev/zero")
+
+
+def test_a_quoted_code_loading_directive_is_refused_too():
+    """`'use_module'` is `use_module` to Prolog: the static check once passed it as valid."""
+    with pytest.raises(RulePackError, match="use_module/1 loads code"):
+        RulePack.from_string(":- 'use_module'('evil.py').\ndio_label(crash, -1).\n"
+                             "crash :- fail.\n")

@@ -138,16 +138,22 @@ def allowed_library(filename: object) -> bool:
 
 
 # ------------------------------------------------------------------ static check
+def _name(functor: object) -> str:
+    """A functor's name as Prolog reads it: ``'use_module'`` is ``use_module``."""
+    name = str(functor)
+    return name[1:-1] if len(name) >= 2 and name[0] == name[-1] == "'" else name
+
+
 def refused_goals(clause: object) -> Iterator[tuple[Term, str]]:
     """(term, reason) for every refused built-in in a clause (see the module docstring)."""
     for term in subterms(clause):
-        sig = (str(term.functor), term.arity)
+        sig = (_name(term.functor), term.arity)
         if sig in CODE_LOADING:
             if sig[0] == "use_module" and allowed_library(term.args[0]):
                 continue
             yield term, _refusal(*sig)
     for goal, closure in _body_goals(clause):
-        sig = (str(goal.functor), goal.arity)
+        sig = (_name(goal.functor), goal.arity)
         if closure:  # called with more arguments: judged by its name
             refused = sorted(s for s in CODE_LOADING | PROBLOG_IO | PROLOG_IO
                              if s[0] == sig[0] and s[1] > sig[1])
