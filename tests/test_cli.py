@@ -119,3 +119,26 @@ def test_an_experiment_runs_by_name_with_its_own_grid(tmp_path, capsys):
     assert "--methods does not apply to an experiment" in err
     assert "unknown budget 'huge' for the 'leaderboard' experiment" in one_line_error(
         run_cli(*args, "--budget", "huge"))
+
+
+def test_a_missing_export_is_an_error_and_the_index_is_untouched(tmp_path):
+    out = tmp_path / "lb"
+    out.mkdir()
+    index = out / "README.md"
+    index.write_text("the committed index\n")
+    err = one_line_error(run_cli("leaderboard", "--from", str(tmp_path / "MISSING.csv"),
+                                 "--out", str(out)))
+    assert "no export at" in err and index.read_text() == "the committed index\n"
+
+
+def test_an_export_row_with_a_nul_is_one_line(tmp_path):
+    from dio_bench import export
+
+    rows = export.read(__import__("pathlib").Path(__file__).resolve().parent.parent
+                       / "leaderboards" / "nightly" / "trials.csv")
+    text = export.to_text(rows).replace("gridworld-intermediate", "gridworld-inter\x00mediate", 1)
+    bad = tmp_path / "nul.csv"
+    bad.write_text(text)
+    err = one_line_error(run_cli("leaderboard", "--from", str(bad), "--out", str(tmp_path / "o")))
+    assert str(bad) in err and ("NUL" in err or "not a plain name" in err)
+    assert not (tmp_path / "o").exists()
