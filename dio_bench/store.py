@@ -12,6 +12,7 @@ import re
 import sqlite3
 from contextlib import contextmanager
 from pathlib import Path
+from urllib.parse import quote
 from typing import Any, Iterator
 
 import pandas as pd
@@ -66,15 +67,34 @@ class Store:
             raise StoreError(f"results path {self.path} is a directory")
         if not create and not self.path.exists():
             raise StoreError(f"no results store at {self.path}")
+        # a store handed over on read-only media (or without write permission) is read as it
+        # is: opening it the usual way would need to write its journal beside it
+        self.read_only = not create and not (os.access(self.path, os.W_OK)
+                                             and os.access(self.path.parent, os.W_OK))
         try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            self._db = sqlite3.connect(self.path, timeout=timeout_s, isolation_level=None)
+            if self.read_only:
+                # immutable: no journal to read or write beside it (where a write-ahead log is
+                # there, its pages are read through it instead)
+                wal = self.path.with_name(self.path.name + "-wal").exists()
+                uri = (f"file:{quote(str(self.path.resolve()))}?mode=ro"
+                       + ("" if wal else "&immutable=1"))
+                self._db = sqlite3.connect(uri, uri=True, timeout=timeout_s,
+                                           isolation_level=None)
+            else:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._db = sqlite3.connect(self.path, timeout=timeout_s, isolation_level=None)
             tables = {r[0] for r in self._db.execute(
                 "SELECT name FROM sqlite_master WHERE type='table'")}
             if tables and "meta" not in tables:  # someone else's database: leave it untouched
                 self._db.close()
                 raise StoreError(f"{self.path} is an SQLite file but not a dio-bench results "
                                  f"store (use another --results)")
+            if self.read_only:
+                row = self._db.execute("SELECT value FROM meta WHERE key='schema'").fetchone()
+                if row is None or row[0] != str(SCHEMA_VERSION):
+                    raise StoreError(f"results store {self.path} is not one this dio-bench "
+                                     f"reads (schema {row[0] if row else 'none'})")
+                return
             self._db.execute("PRAGMA journal_mode=WAL")
             self._db.execute("PRAGMA foreign_keys=ON")
             with self._tx():

@@ -146,3 +146,17 @@ def test_a_trial_id_is_checked_before_it_becomes_a_path(tmp_path, bad):
 
     with pytest.raises(StoreError, match="is not a trial id"):
         Store(tmp_path / "r.sqlite").model_path(bad)
+
+
+def test_a_store_on_read_only_media_is_read(tmp_path, monkeypatch):
+    """A store handed over read-only (here: os.access says no write, as on read-only media;
+    root could write anyway) is opened read-only and read as it is."""
+    import os
+
+    path = tmp_path / "r.sqlite"
+    writer = Store(path)
+    writer.write(row("0123456789abcdef0123"))
+    writer.close()  # as a store handed over is: closed, its log folded in
+    monkeypatch.setattr(os, "access", lambda p, mode: mode != os.W_OK)
+    store = Store(path, create=False)
+    assert store.read_only and list(store.trials()["trial_id"]) == ["0123456789abcdef0123"]
