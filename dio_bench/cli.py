@@ -321,8 +321,11 @@ def cmd_run(args) -> int:
     sweep = run_sweep(store, specs, progress=not args.no_progress, export=args.export,
                       tensorboard=args.tensorboard, executor=args.executor,
                       workers=args.workers, address=args.address)
-    print(f"{len(specs)} trials: {len(specs) - sweep.skipped} run, {sweep.skipped} already in "
-          f"{store.path}" + (f" or {args.export}" if args.export else ""), file=sys.stderr)
+    print(f"{len(specs)} trials: {len(specs) - sweep.skipped} run, "
+          f"{sweep.skipped - sweep.elsewhere} already in {store.path}"
+          + (f" or {args.export}" if args.export else "")
+          + (f", {sweep.elsewhere} left to another run into the same store (run again once "
+             "it ends to get them)" if sweep.elsewhere else ""), file=sys.stderr)
     df = _frame(store, args.export, {s.trial_id for s in specs})
     out = Path(args.leaderboards)
     for (name, budget), g in df.groupby(["name", "budget"], sort=True):

@@ -325,6 +325,11 @@ def merge(path: str | Path, rows: Iterable[dict[str, Any]]) -> None:
         return
     try:
         with _locked(path):
+            # every writer of this export writes its temporary file under this lock, so any
+            # left here now is a killed writer's: never half an export, but litter
+            for stale in path.parent.glob(f".{path.name}.*"):
+                if stale.name != f".{path.name}.lock":
+                    stale.unlink(missing_ok=True)
             old = read(path) if path.exists() else pd.DataFrame(columns=COLUMNS)
             keep = old[~old["trial_id"].isin(new["trial_id"])]
             both = pd.concat([df for df in (keep, new) if not df.empty], ignore_index=True)

@@ -152,3 +152,12 @@ def test_a_row_whose_identity_was_edited_is_refused():
     # the record and the id agree, the row's own seed does not: another trial's numbers
     with pytest.raises(DioError, match="column 'seed' is '1', its identity record says 0"):
         ex.parse(ex.to_text([{**good, "seed": 1}]))
+
+
+def test_a_killed_writers_temporary_file_is_cleared_by_the_next_merge(tmp_path):
+    path = tmp_path / "t.csv"
+    ex.merge(path, [row(0)])
+    litter = tmp_path / ".t.csv.abc123"  # what a writer killed mid-write leaves
+    litter.write_text("half")
+    ex.merge(path, [row(1)])
+    assert not litter.exists() and len(ex.read(path)) == 2

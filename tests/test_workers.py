@@ -151,3 +151,32 @@ def test_a_local_ray_cluster_dies_with_a_killed_driver(tmp_path):
 
     snapshot, names = _kill_driver_once_busy(tmp_path, driver, busy)
     _assert_all_gone(snapshot, names)
+
+
+def test_a_trial_another_sweep_holds_is_left_to_it(tmp_path):
+    """Two runs of one plan into one store: the second trains none of the trials the first
+    holds (it would have trained each of them a second time). Locks are per process: the
+    other run is a child process here."""
+    import subprocess
+    import sys
+
+    from dio_bench.experiments import plan
+    from dio_bench.harness.executors import Sweep, lock_file, lock_offset
+    from dio_bench.store import Store
+
+    store = Store(tmp_path / "r.sqlite")
+    specs = plan("gridworld-intermediate", alphas=[0, 1], seeds=1, budget="smoke")
+    holder = subprocess.Popen(
+        [sys.executable, "-c", "import fcntl, sys, time; f = open(sys.argv[1], 'a'); "
+         "fcntl.lockf(f, fcntl.LOCK_EX, 1, int(sys.argv[2])); print('held', flush=True); "
+         "time.sleep(60)", str(lock_file(store)), str(lock_offset(specs[0].trial_id))],
+        stdout=subprocess.PIPE, text=True)
+    try:
+        assert holder.stdout.readline().strip() == "held"
+        sweep = Sweep(store, specs)
+        sweep._claim()
+        assert [s.trial_id for s in sweep.pending] == [specs[1].trial_id]
+        assert sweep.elsewhere == 1 and sweep.skipped == 1
+    finally:
+        holder.kill()
+        holder.wait()

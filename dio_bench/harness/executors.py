@@ -102,6 +102,16 @@ def _pool_worker(spec: TrialSpec, progress_q=None, tensorboard: str | None = Non
     return execute(spec, report, tensorboard)
 
 
+def lock_file(store: Store) -> Path:
+    """The file whose bytes lock a store's trials while a sweep runs them."""
+    return store.path.with_name(store.path.name + ".locks")
+
+
+def lock_offset(trial_id: str) -> int:
+    """The byte of :func:`lock_file` that locks a trial (60 bits of its id)."""
+    return int(trial_id[:15], 16)
+
+
 class Sweep:
     """Runs the pending trials of a plan and writes each finished one to the store
     (``tensorboard``: a directory for each trial's training curves, see :func:`run_trial`)."""
@@ -124,6 +134,9 @@ class Sweep:
         self.failed: list[dict[str, Any]] = []
         self.progress = progress
         self.commit = code_version()
+        #: the trials another sweep into this store holds (left to it), and the file of ours
+        self.elsewhere = 0
+        self._locks: Any = None
 
     def _finish(self, row: dict[str, Any]) -> None:
         episodes = row.pop("episodes", [])
@@ -144,6 +157,7 @@ class Sweep:
         if executor not in EXECUTORS:
             raise DioError(f"unknown executor {executor!r} (choose from {', '.join(EXECUTORS)})")
         self._export_stored()
+        self._claim()
         if self.progress:
             self.progress.start(self.specs, self.pending)
         if not self.pending:
@@ -160,6 +174,36 @@ class Sweep:
         else:
             self._run_pool(min(workers, len(self.pending)))
         return self
+
+    def _claim(self) -> None:
+        """Hold a lock on each pending trial for the sweep's lifetime, and leave to the other
+        process the trials another sweep into the same store holds (two runs of one plan
+        would otherwise both train every trial). The locks go with the process, however it
+        ends; a claimed trial's leftover temporary model (a killed run's) is removed."""
+        import fcntl
+
+        try:  # one file, one locked byte per trial (a file per trial would need a descriptor
+            # per trial: a plan of thousands would run out of them)
+            self._locks = open(lock_file(self.store), "a")
+        except OSError:
+            return  # a read-only store trains nothing here anyway; its write fails in one line
+        mine, elsewhere = [], 0
+        for spec in self.pending:
+            try:
+                fcntl.lockf(self._locks, fcntl.LOCK_EX | fcntl.LOCK_NB, 1,
+                            lock_offset(spec.trial_id))
+            except OSError:
+                elsewhere += 1
+                continue
+            if self.store.status(spec.trial_id) == "done":  # finished meanwhile
+                continue
+            model = self.store.model_path(spec.trial_id)
+            model.with_name(f".{model.name}.tmp").unlink(missing_ok=True)
+            mine.append(spec)
+        self.skipped += len(self.pending) - len(mine)
+        self.elsewhere = elsewhere
+        self.pending = mine
+        self._by_id = {s.trial_id: s for s in self.pending}
 
     def _export_stored(self) -> None:
         """Copy into the export the plan's trials that the store finished but the export lacks
