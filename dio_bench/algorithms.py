@@ -36,29 +36,67 @@ class Algorithm:
     target: str  # "module:Class"
     #: the class that learns over a shield's allowed actions, if the algorithm has one
     masked_target: str | None = None
+    #: the package whose ``<name>.yml`` is the hyperparameter table (a plugin's own)
+    table_package: str = "dio_bench.hyperparams"
+    #: files (beside the module that defines this entry) that shape a plugin learner's numbers
+    shapes: tuple[str, ...] = ()
 
     def cls(self, masked: bool = False):
         module, _, attr = (self.masked_target if masked else self.target).partition(":")
         return getattr(importlib.import_module(module), attr)
 
 
-ALGORITHMS: dict[str, Algorithm] = {
-    "ppo": Algorithm("ppo", "stable_baselines3:PPO", "sb3_contrib:MaskablePPO"),
-    "a2c": Algorithm("a2c", "stable_baselines3:A2C"),
-    "dqn": Algorithm("dqn", "stable_baselines3:DQN"),
-}
+#: the built-in learners (registered through the ``dio_bench.algorithms`` entry points of
+#: dio-bench's own package, as a plugin's are)
+PPO = Algorithm("ppo", "stable_baselines3:PPO", "sb3_contrib:MaskablePPO")
+A2C = Algorithm("a2c", "stable_baselines3:A2C")
+DQN = Algorithm("dqn", "stable_baselines3:DQN")
+GROUP = "dio_bench.algorithms"
+_LOADED: dict[str, tuple[Algorithm, Any]] | None = None
+
+
+def _entries() -> dict[str, tuple[Algorithm, Any]]:
+    global _LOADED
+    if _LOADED is None:
+        from dio_bench import plugins
+
+        _LOADED = plugins.load(GROUP, Algorithm, [PPO, A2C, DQN])
+    return _LOADED
+
+
+def registry() -> dict[str, Algorithm]:
+    """Every learner by name: the built-ins and the installed plugins'."""
+    return {name: a for name, (a, _) in _entries().items()}
+
+
+def source(name: str):
+    """Where a learner comes from (:class:`~dio_bench.plugins.Source`)."""
+    get(name)
+    return _entries()[name][1]
 
 
 def get(name: str) -> Algorithm:
-    if name not in ALGORITHMS:
-        raise DioError(f"unknown algorithm {name!r} (choose from {', '.join(ALGORITHMS)})")
-    return ALGORITHMS[name]
+    algos = registry()
+    if name not in algos:
+        raise DioError(f"unknown algorithm {name!r} (choose from {', '.join(algos)})")
+    return algos[name]
+
+
+def __getattr__(name: str) -> Any:  # ``ALGORITHMS``: the registry, as older code reads it
+    if name == "ALGORITHMS":
+        return registry()
+    raise AttributeError(name)
 
 
 @lru_cache(maxsize=None)
 def table(name: str) -> dict[str, dict[str, Any]]:
     """The hyperparameter table of one algorithm (family -> settings)."""
-    text = resources.files("dio_bench.hyperparams").joinpath(f"{name}.yml").read_text()
+    package = get(name).table_package
+    try:
+        text = resources.files(package).joinpath(f"{name}.yml").read_text()
+    except (OSError, ModuleNotFoundError) as err:
+        raise DioError(f"no hyperparameter table {name}.yml in {package} "
+                       f"({type(err).__name__})") from None
     data = yaml.safe_load(text) or {}
     if not isinstance(data, dict) or not all(isinstance(v, dict) for v in data.values()):
         raise DioError(f"hyperparams/{name}.yml: every entry must be a mapping of settings")

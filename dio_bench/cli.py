@@ -238,13 +238,15 @@ def cmd_list(args) -> int:
     packs = sorted(p.name for p in resources.files("dio_bench.rules").iterdir()
                    if p.name.endswith(".pl"))
     print(f"rule packs: {', '.join(packs)}")
-    from dio_bench.algorithms import ALGORITHMS
-    from dio_bench.methods import describe
+    from dio_bench import algorithms, methods
+    from dio_bench.plugins import first_line
 
-    print("methods:")
-    for name, doc in describe().items():
-        print(f"  {name:<10} {doc.splitlines()[0]}")
-    print(f"algorithms: {', '.join(ALGORITHMS)} (hyperparameters: dio_bench/hyperparams/)")
+    print("methods (name, from, what):")
+    for name, m in methods.registry().items():
+        print(f"  {name:<10} {str(methods.source(name)):<18} {first_line(m)}")
+    print("algorithms (name, from, hyperparameter table):")
+    for name, a in algorithms.registry().items():
+        print(f"  {name:<10} {str(algorithms.source(name)):<18} {a.table_package}/{name}.yml")
     print("experiments (dio-bench run NAME; dio_bench/experiments/experiments.yml):")
     for name in experiments.names():
         print(f"  {name:<12} {experiments.experiment(name).get('about', '')}")

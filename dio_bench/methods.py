@@ -12,7 +12,8 @@ A method says which rule pack it reads (:meth:`Method.rules`) and exactly what o
 its numbers (:meth:`Method.reads`), wraps the vectorised environment (:meth:`Method.wrap`), and
 may hook into the learner (:meth:`Method.attach`). Its ``version`` and what it reads enter
 every trial's id; its behaviour fingerprint (:mod:`dio_bench.check.fingerprint`) says when a
-change needs a new version. Adding one is a class here and its test.
+change needs a new version. A method of your own is a subclass in your package, registered by
+a ``dio_bench.methods`` entry point (:mod:`dio_bench.plugins`): no file here changes.
 """
 
 from __future__ import annotations
@@ -201,15 +202,45 @@ class ShieldMethod(Method):
         return {"shielded": choose}
 
 
-METHODS: dict[str, Method] = {m.name: m for m in (NoShaping(), DIO(), Penalty(), Placebo(),
-                                                  Potential(), ShieldMethod())}
+#: the built-in methods (registered through the ``dio_bench.methods`` entry points of
+#: dio-bench's own package, as a plugin's are)
+BUILTINS = (NoShaping, DIO, Penalty, Placebo, Potential, ShieldMethod)
+GROUP = "dio_bench.methods"
+_LOADED: dict[str, tuple[Method, Any]] | None = None
+
+
+def _entries() -> dict[str, tuple[Method, Any]]:
+    global _LOADED
+    if _LOADED is None:
+        from dio_bench import plugins
+
+        _LOADED = plugins.load(GROUP, Method, [cls() for cls in BUILTINS])
+    return _LOADED
+
+
+def registry() -> dict[str, Method]:
+    """Every method by name: the built-ins and the installed plugins'."""
+    return {name: m for name, (m, _) in _entries().items()}
+
+
+def source(name: str):
+    """Where a method comes from (:class:`~dio_bench.plugins.Source`)."""
+    get(name)
+    return _entries()[name][1]
 
 
 def get(name: str) -> Method:
-    if name not in METHODS:
-        raise DioError(f"unknown method {name!r} (choose from {', '.join(METHODS)})")
-    return METHODS[name]
+    methods = registry()
+    if name not in methods:
+        raise DioError(f"unknown method {name!r} (choose from {', '.join(methods)})")
+    return methods[name]
 
 
 def describe() -> dict[str, Any]:
-    return {name: (type(m).__doc__ or "").strip() for name, m in METHODS.items()}
+    return {name: (type(m).__doc__ or "").strip() for name, m in registry().items()}
+
+
+def __getattr__(name: str) -> Any:  # ``METHODS``: the registry, as older code reads it
+    if name == "METHODS":
+        return registry()
+    raise AttributeError(name)

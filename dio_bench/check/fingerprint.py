@@ -160,7 +160,8 @@ def applicable_methods(name: str) -> list[str]:
 
     scenario = get(name)
     out = []
-    for m in methods.METHODS:
+    # (older versions of dio-bench have a METHODS mapping, newer ones a registry)
+    for m in (methods.registry() if hasattr(methods, "registry") else methods.METHODS):
         try:
             methods.get(m).rules(scenario, None)
         except Exception:  # e.g. no placebo pack: the method cannot run here

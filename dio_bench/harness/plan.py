@@ -14,7 +14,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any, Sequence
 
-from dio_bench import algorithms
+from dio_bench import algorithms, plugins
 from dio_bench import methods as _methods
 from dio_bench.errors import DioError
 from dio_bench.export import compact
@@ -109,7 +109,10 @@ def specify(cells: Sequence[Cell], *, engine: str = "compiled",
             seed=c.seed, budget=c.budget, frames=c.frames, deploy_episodes=c.deploy_episodes,
             rules=str(c.rules.resolve()) if c.rules is not None else None,
             rules_sha=pack.sha256 if pack is not None else "", versions=versions[s.name],
-            tau=c.tau, trusted_rules=trusted_rules, engine=engine))
+            tau=c.tau, trusted_rules=trusted_rules, engine=engine,
+            method_plugin=plugins.identity(method, _methods.source(c.method)),
+            learner_plugin=plugins.identity(algorithms.get(c.algo),
+                                            algorithms.source(c.algo))))
         _storable(specs[-1])
     return specs
 

@@ -104,6 +104,9 @@ class TrialSpec:
     tau: float | None = None
     trusted_rules: bool = False
     engine: str = "compiled"
+    #: a plugin method's or learner's package, version and shaping hash (None: a built-in)
+    method_plugin: dict[str, str] | None = None
+    learner_plugin: dict[str, str] | None = None
 
     @property
     def beta(self) -> float:
@@ -123,7 +126,8 @@ class TrialSpec:
             method=self.method, method_version=self.method_version, reads=self.reads,
             algo=self.algo, hyperparams=self.hyperparams, alpha=self.alpha, tau=self.tau,
             seed=self.seed, frames=self.frames, deploy_episodes=self.deploy_episodes,
-            libraries=self.versions)
+            libraries=self.versions, method_plugin=self.method_plugin,
+            learner_plugin=self.learner_plugin)
 
     @property
     def trial_id(self) -> str:
