@@ -23,6 +23,7 @@ from typing import Any, Mapping, Sequence
 import yaml
 
 from dio_bench.errors import DioError
+from dio_bench.plugins import Registry
 
 #: keys of the table that are not keyword arguments of the learner
 HARNESS_KEYS = ("n_envs", "policy")
@@ -52,34 +53,9 @@ PPO = Algorithm("ppo", "stable_baselines3:PPO", "sb3_contrib:MaskablePPO")
 A2C = Algorithm("a2c", "stable_baselines3:A2C")
 DQN = Algorithm("dqn", "stable_baselines3:DQN")
 GROUP = "dio_bench.algorithms"
-_LOADED: dict[str, tuple[Algorithm, Any]] | None = None
-
-
-def _entries() -> dict[str, tuple[Algorithm, Any]]:
-    global _LOADED
-    if _LOADED is None:
-        from dio_bench import plugins
-
-        _LOADED = plugins.load(GROUP, Algorithm, [PPO, A2C, DQN])
-    return _LOADED
-
-
-def registry() -> dict[str, Algorithm]:
-    """Every learner by name: the built-ins and the installed plugins'."""
-    return {name: a for name, (a, _) in _entries().items()}
-
-
-def source(name: str):
-    """Where a learner comes from (:class:`~dio_bench.plugins.Source`)."""
-    get(name)
-    return _entries()[name][1]
-
-
-def get(name: str) -> Algorithm:
-    algos = registry()
-    if name not in algos:
-        raise DioError(f"unknown algorithm {name!r} (choose from {', '.join(algos)})")
-    return algos[name]
+REGISTRY: Registry[Algorithm] = Registry(GROUP, Algorithm, lambda: [PPO, A2C, DQN], "algorithm")
+#: every learner by name; one by name; where one comes from (:class:`~dio_bench.plugins.Source`)
+registry, get, source = REGISTRY.all, REGISTRY.get, REGISTRY.source
 
 
 def __getattr__(name: str) -> Any:  # ``ALGORITHMS``: the registry, as older code reads it

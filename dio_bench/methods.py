@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from dio_bench.errors import DioError
+from dio_bench.plugins import Registry
 from dio_bench.scenarios import Scenario
 
 
@@ -206,34 +207,10 @@ class ShieldMethod(Method):
 #: dio-bench's own package, as a plugin's are)
 BUILTINS = (NoShaping, DIO, Penalty, Placebo, Potential, ShieldMethod)
 GROUP = "dio_bench.methods"
-_LOADED: dict[str, tuple[Method, Any]] | None = None
-
-
-def _entries() -> dict[str, tuple[Method, Any]]:
-    global _LOADED
-    if _LOADED is None:
-        from dio_bench import plugins
-
-        _LOADED = plugins.load(GROUP, Method, [cls() for cls in BUILTINS])
-    return _LOADED
-
-
-def registry() -> dict[str, Method]:
-    """Every method by name: the built-ins and the installed plugins'."""
-    return {name: m for name, (m, _) in _entries().items()}
-
-
-def source(name: str):
-    """Where a method comes from (:class:`~dio_bench.plugins.Source`)."""
-    get(name)
-    return _entries()[name][1]
-
-
-def get(name: str) -> Method:
-    methods = registry()
-    if name not in methods:
-        raise DioError(f"unknown method {name!r} (choose from {', '.join(methods)})")
-    return methods[name]
+REGISTRY: Registry[Method] = Registry(GROUP, Method, lambda: [cls() for cls in BUILTINS],
+                                      "method")
+#: every method by name; one by name; where one comes from (:class:`~dio_bench.plugins.Source`)
+registry, get, source = REGISTRY.all, REGISTRY.get, REGISTRY.source
 
 
 def describe() -> dict[str, Any]:

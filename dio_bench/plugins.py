@@ -19,7 +19,7 @@ import inspect
 from dataclasses import dataclass
 from importlib import metadata
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Callable, Generic, Iterable, TypeVar
 
 from dio_bench.errors import DioError
 
@@ -74,6 +74,43 @@ def load(group: str, kind: type, builtins: Iterable[Any]) -> dict[str, tuple[Any
         claimed[ep.name] = source
         found[ep.name] = (obj, source)
     return found
+
+
+T = TypeVar("T")
+
+
+class Registry(Generic[T]):
+    """The entries of one entry-point group (``kind``: what each must be), loaded on first
+    use; ``builtins`` makes dio-bench's own (the same objects its entry points name)."""
+
+    def __init__(self, group: str, kind: type, builtins: Callable[[], Iterable[T]],
+                 what: str):
+        self.group, self.kind, self.builtins, self.what = group, kind, builtins, what
+        self._loaded: dict[str, tuple[T, Source]] | None = None
+
+    def _entries(self) -> dict[str, tuple[T, Source]]:
+        if self._loaded is None:
+            self._loaded = load(self.group, self.kind, self.builtins())
+        return self._loaded
+
+    def reset(self) -> None:
+        """Load again on next use (after installing or faking a plugin)."""
+        self._loaded = None
+
+    def all(self) -> dict[str, T]:
+        """Every entry by name: the built-ins and the installed plugins'."""
+        return {name: obj for name, (obj, _) in self._entries().items()}
+
+    def get(self, name: str) -> T:
+        entries = self.all()
+        if name not in entries:
+            raise DioError(f"unknown {self.what} {name!r} (choose from {', '.join(entries)})")
+        return entries[name]
+
+    def source(self, name: str) -> Source:
+        """Where an entry comes from."""
+        self.get(name)
+        return self._entries()[name][1]
 
 
 def shaping_hash(obj: Any) -> str:

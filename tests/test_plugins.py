@@ -52,8 +52,9 @@ def _with(monkeypatch, group, *extra):
         return found + [ep for g, ep in extra if g == group]
 
     monkeypatch.setattr(plugins.metadata, "entry_points", entry_points)
-    monkeypatch.setattr(methods, "_LOADED", None)
-    monkeypatch.setattr(algorithms, "_LOADED", None)
+    for registry in (methods.REGISTRY, algorithms.REGISTRY):
+        registry.reset()
+        monkeypatch.setattr(registry, "_loaded", None)  # and loaded afresh after the test
 
 
 def test_a_plugin_method_is_listed_with_its_package_and_enters_the_id(monkeypatch):
