@@ -90,7 +90,7 @@ def provenance(df: pd.DataFrame) -> dict[str, str]:
                                                        "behaviour versions)",
         "dio-bench version": _join(df["version"]),
         "commit": _join(df["commit"]) or "unknown (run from an installed copy: see the version "
-                                         "and the scenario source hash)",
+                                         "and the scenario behaviour)",
         "CPU kernels": _cpus(df),
         "trials run": f"{df['started'].min()} … {df['finished'].max()}",
     }
