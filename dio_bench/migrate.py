@@ -214,7 +214,7 @@ def report(outcome: Outcome) -> str:
              "checks. Old and new ids of every row: `leaderboards/migration/ids.csv`.", "",
              f"- **rows carried over**: {len(outcome.mapping)}",
              f"- **rows not verified (kept under their old id)**: {len(outcome.unverified)}",
-             f"- **libraries added to the rows' recorded versions**: "
+             "- **libraries added to the rows' recorded versions**: "
              + ", ".join(f"{lib} {v}" for lib, v in library_versions(()).items()
                          if lib in ADDED_LIBRARIES)
              + " (installed here; the rows did not record them: assumed to be what their "

@@ -248,11 +248,6 @@ def cells(name: str, budget: str | None = None, seeds: int | None = None,
                                                c.alpha))
 
 
-def scenarios_of(name: str, budget: str | None = None) -> list[str]:
-    """The scenarios a named experiment plans."""
-    return sorted({c.scenario.name for c in cells(name, budget, seeds=1)})
-
-
 def check_experiment_budget(name: str, budget: str) -> None:
     """The one-line error for a budget that the experiment's first scenario does not define
     (naming the experiment, not that scenario)."""
