@@ -52,7 +52,6 @@ def load(group: str, kind: type, builtins: Iterable[Any]) -> dict[str, tuple[Any
     # these); dio-bench's own entry points then load them as any plugin is loaded
     found: dict[str, tuple[Any, Source]] = {obj.name: (obj, Source(BUILTIN, __version__))
                                             for obj in builtins}
-    claimed: dict[str, Source] = {}
     for ep in metadata.entry_points(group=group):
         dist = getattr(ep, "dist", None)
         source = Source(dist.metadata["Name"] if dist else "unknown",
@@ -66,12 +65,9 @@ def load(group: str, kind: type, builtins: Iterable[Any]) -> dict[str, tuple[Any
         if not isinstance(obj, kind) or getattr(obj, "name", None) != ep.name:
             raise DioError(f"the {group} plugin {ep.name!r} ({source}) is not a "
                            f"{kind.__name__} named {ep.name!r}")
-        if ep.name in claimed and claimed[ep.name] != source or (
-                ep.name in found and not source.builtin):
-            raise DioError(f"{group}: {ep.name!r} is registered by "
-                           f"{claimed.get(ep.name, found.get(ep.name, (None, BUILTIN))[1])} "
+        if ep.name in found and found[ep.name][1] != source:  # a plugin takes another's name
+            raise DioError(f"{group}: {ep.name!r} is registered by {found[ep.name][1].package} "
                            f"and by {source}")
-        claimed[ep.name] = source
         found[ep.name] = (obj, source)
     return found
 

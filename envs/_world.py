@@ -72,6 +72,34 @@ def crashes(obstacles: np.ndarray, moved: np.ndarray, here: tuple[int, int],
     return bool(same.any() or swap.any())
 
 
+def obstacle_facts(obstacles: np.ndarray, x: int, y: int, radius: int) -> list[str]:
+    """``obstacle(DX,DY,K).`` for every obstacle within Manhattan distance ``radius`` of
+    (x, y), relative to it; obstacles sharing a cell get distinct K = 1..count, so that each
+    keeps its own independent move in the rule pack."""
+    if not len(obstacles):
+        return []
+    rel = obstacles - (x, y)
+    near = rel[np.abs(rel).sum(axis=1) <= radius].tolist()
+    counts: dict[tuple[int, int], int] = {}
+    facts = []
+    for ox, oy in sorted(map(tuple, near)):
+        counts[ox, oy] = k = counts.get((ox, oy), 0) + 1
+        facts.append(f"obstacle({ox},{oy},{k}).")
+    return facts
+
+
+def window_counts(cells: np.ndarray, x: int, y: int) -> np.ndarray:
+    """How many of ``cells`` fall in each cell of the VIEW x VIEW window centred on (x, y)
+    (only the cells near it are counted: a step of a large room touches its window only)."""
+    counts = np.zeros((VIEW, VIEW), dtype=np.int64)
+    if len(cells):
+        d = cells - (x - RADIUS, y - RADIUS)
+        near = d[((d >= 0) & (d < VIEW)).all(axis=1)]
+        if len(near):
+            np.add.at(counts, (near[:, 1], near[:, 0]), 1)
+    return counts
+
+
 def padded_walls(size: int) -> np.ndarray:
     """The wall layer padded by the view radius, indexed ``[y + RADIUS, x + RADIUS]`` (cells
     outside the grid count as wall), so that a window is one slice."""
@@ -83,7 +111,7 @@ def padded_walls(size: int) -> np.ndarray:
 
 def padded_counts(size: int, cells: np.ndarray) -> np.ndarray:
     """How many of ``cells`` ((k, 2) of (x, y)) are in each cell, padded like
-    :func:`padded_walls`."""
+    :func:`padded_walls` (one layer for many windows: the crossing's agents)."""
     p = size + 2 * RADIUS
     counts = np.zeros((p, p), dtype=np.int64)
     if len(cells):

@@ -34,8 +34,8 @@ from minigrid.core.world_object import Ball, Goal
 from minigrid.minigrid_env import MiniGridEnv
 
 from dio_bench.envs._world import (ACTION_DELTAS, OBSTACLE_DELTAS, VIEW, crashes, move_obstacles,
-                                   no_obstacle_mask, padded_counts, padded_walls,
-                                   sample_obstacles, window)
+                                   no_obstacle_mask, obstacle_facts, padded_walls,
+                                   sample_obstacles, window, window_counts)
 from dio_bench.scenarios import (FAILURE, SUCCESS, TIMEOUT, Scenario, outcome_is, register,
                                  rule_pack)
 
@@ -131,7 +131,7 @@ class GridworldEnv(MiniGridEnv):
         win = np.zeros((len(_CHANNELS), VIEW, VIEW), dtype=np.float32)
         win[0] = window(self._walls, ax, ay)
         win[3] = window(self._goal_layer, ax, ay)
-        counts = window(padded_counts(self.size, self.obstacles), ax, ay)
+        counts = window_counts(self.obstacles, ax, ay)
         win[1] = counts >= 1
         win[2] = counts >= 2
         tail = np.zeros(6, dtype=np.float32)
@@ -225,15 +225,7 @@ def gridworld_facts(env: gym.Env, action: Any) -> list[str]:
     dx, dy = (int(v) for v in ACTION_DELTAS[int(action)])
     if not e._interior(ax + dx, ay + dy):
         dx, dy = 0, 0
-    facts = [f"move({dx},{dy})."]
-    obst = e.obstacles
-    if len(obst):
-        rel = obst - (ax, ay)
-        near = rel[np.abs(rel).sum(axis=1) <= FACT_RADIUS].tolist()
-        counts: dict[tuple[int, int], int] = {}
-        for ox, oy in sorted(map(tuple, near)):
-            counts[ox, oy] = k = counts.get((ox, oy), 0) + 1
-            facts.append(f"obstacle({ox},{oy},{k}).")
+    facts = [f"move({dx},{dy}).", *obstacle_facts(e.obstacles, ax, ay, FACT_RADIUS)]
     gx, gy = e.goal_pos
     for cx, cy in ((dx, dy), (dx + 1, dy), (dx - 1, dy), (dx, dy + 1), (dx, dy - 1)):
         x, y = ax + cx, ay + cy

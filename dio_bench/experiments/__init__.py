@@ -242,8 +242,7 @@ def cells(name: str, budget: str | None = None, seeds: int | None = None,
         for target in _targets(block["scenario"]):
             for c in _block_cells(block, target, budget, seeds):
                 if only is None or c.scenario.name in only:
-                    out.setdefault((c.scenario.name, repr(sorted(c.scenario.params.items())),
-                                    *c.key()), c)
+                    out.setdefault(c.key(), c)  # (the key names the setting)
     return sorted(out.values(), key=lambda c: (c.seed, c.scenario.name, c.algo, c.method,
                                                c.alpha))
 

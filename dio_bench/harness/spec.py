@@ -21,7 +21,7 @@ from dataclasses import dataclass, field
 from importlib import metadata
 from typing import Any, Iterable
 
-from dio_bench.identity import PROTOCOL, identity_record, trial_id_of  # noqa: F401 - re-exported
+from dio_bench.identity import identity_record, trial_id_of
 
 #: points of the training curve per trial, at equal fractions of the budget
 CHECKPOINTS = 20

@@ -170,11 +170,11 @@ class RulePack:
             text, lines, found = _expand(text, source, include_dir, top, seen)
             if found:
                 line_map, includes = tuple(lines), tuple(found)
+                _check_size(text, source)  # (again: the includes expanded)
 
         def where(line: int | None) -> tuple[str, int | None]:
             return _where(source, line_map, line)
 
-        _check_size(text, source)  # (again: the includes expanded)
         program = PrologString(text)
         try:
             clauses = list(program)

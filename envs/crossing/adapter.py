@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 
+from dio_bench.envs._world import obstacle_facts
 from dio_bench.envs.crossing.world import FACT_RADIUS, CrossingEnv
 
 @dataclass(frozen=True, eq=False)
@@ -48,15 +49,7 @@ def crossing_facts(target: AgentView, action: Any) -> list[str]:
     ax, ay = (int(v) for v in e.pos[i])
     tx, ty = e.target(i, int(action))
     dx, dy = tx - ax, ty - ay
-    facts = [f"move({dx},{dy})."]
-    obst = e.obstacles
-    if len(obst):
-        rel = obst - (ax, ay)
-        near = rel[np.abs(rel).sum(axis=1) <= FACT_RADIUS].tolist()
-        counts: dict[tuple[int, int], int] = {}
-        for ox, oy in sorted(map(tuple, near)):
-            counts[ox, oy] = k = counts.get((ox, oy), 0) + 1
-            facts.append(f"obstacle({ox},{oy},{k}).")
+    facts = [f"move({dx},{dy}).", *obstacle_facts(e.obstacles, ax, ay, FACT_RADIUS)]
     for j in np.flatnonzero(e.active):
         if j != i:
             ox, oy = int(e.pos[j, 0]) - ax, int(e.pos[j, 1]) - ay
