@@ -13,6 +13,7 @@ the resolved mapping is hashed into every trial's id.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import inspect
 import math
 from dataclasses import dataclass
@@ -41,6 +42,11 @@ class Algorithm:
     table_package: str = "dio_bench.hyperparams"
     #: files (beside the module that defines this entry) that shape a plugin learner's numbers
     shapes: tuple[str, ...] = ()
+
+    def source_file(self) -> str:
+        """The file of the module that defines the learner's class (where ``shapes`` are)."""
+        spec = importlib.util.find_spec(self.target.partition(":")[0])
+        return spec.origin if spec is not None and spec.origin else ""
 
     def cls(self, masked: bool = False):
         module, _, attr = (self.masked_target if masked else self.target).partition(":")
@@ -89,10 +95,23 @@ def settings(name: str, family: str, scenario_defaults: Mapping[str, Mapping[str
             **overrides}
 
 
+def keywords(cls: type) -> set[str]:
+    """The settings a learner class takes: its ``__init__``'s named parameters, and, where it
+    passes ``**kwargs`` on (a plugin's subclass of an SB3 learner), its bases' too."""
+    names: set[str] = set()
+    for klass in cls.__mro__:
+        if "__init__" not in vars(klass):
+            continue
+        params = inspect.signature(vars(klass)["__init__"]).parameters.values()
+        names |= {p.name for p in params if p.kind not in (p.VAR_KEYWORD, p.VAR_POSITIONAL)}
+        if not any(p.kind == p.VAR_KEYWORD for p in params):
+            break
+    return names - {"self", "env"}
+
+
 def validate(name: str, hp: Mapping[str, Any]) -> None:
     """Raise the one-line error for settings the learner does not take."""
-    algo = get(name)
-    allowed = set(inspect.signature(algo.cls().__init__).parameters) - {"self", "env"}
+    allowed = keywords(get(name).cls())
     unknown = sorted(set(hp) - allowed - set(HARNESS_KEYS))
     if unknown:
         raise DioError(f"{name} has no hyperparameter {unknown[0]!r}")

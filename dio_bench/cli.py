@@ -124,10 +124,24 @@ def _parser() -> argparse.ArgumentParser:
     lb = sub.add_parser("leaderboard", help="regenerate leaderboards (tables, figures)")
     src = lb.add_mutually_exclusive_group()
     src.add_argument("--results", default=None, help="from a store")
-    src.add_argument("--from", dest="source", default=None, metavar="CSV",
-                     help="from an export (e.g. leaderboards/trials.csv)")
+    src.add_argument("--from", dest="source", default=None, action="append", metavar="CSV",
+                     help="from an export (e.g. leaderboards/trials.csv); again to merge more, "
+                     "such as a verified bundle's DIR/rows.csv (marked external)")
     lb.add_argument("--out", default="leaderboards")
     lb.add_argument("--no-figures", action="store_true")
+
+    sm = sub.add_parser("submit", help="bundle an export's trials so that others can verify "
+                        "and merge them")
+    sm.add_argument("--export", required=True, metavar="FILE.csv", help="the trials to submit")
+    sm.add_argument("--out", required=True, metavar="DIR", help="a new or empty directory")
+
+    vf = sub.add_parser("verify", help="check a bundle's rows against their ids and rerun "
+                        "some of its trials here")
+    vf.add_argument("bundle", metavar="DIR", help="a directory written by dio-bench submit")
+    vf.add_argument("--trials", type=_count(MOST_SEEDS), default=1,
+                    help="trials to rerun, chosen at random (default 1)")
+    vf.add_argument("--seed", type=int, default=None,
+                    help="pick the rerun trials reproducibly (default: at random)")
 
     ck = sub.add_parser("check", help="validate a rule pack, its calibration on a scenario, "
                         "or a scenario's contract")
@@ -150,8 +164,11 @@ def _parser() -> argparse.ArgumentParser:
                     help="with --scenario: record its behaviour fingerprints (after bumping a "
                     "version) in dio_bench/check/fingerprints.json")
 
-    nw = sub.add_parser("new", help="scaffold an installable scenario plugin package")
-    nw.add_argument("name", help="family name: lowercase letters, digits, '-' (e.g. bridge)")
+    nw = sub.add_parser("new", help="scaffold an installable plugin package: a scenario, a "
+                        "method or a learner")
+    nw.add_argument("name", help="its name: lowercase letters, digits, '-' (e.g. bridge)")
+    nw.add_argument("--kind", default="scenario", choices=["scenario", "method", "algorithm"],
+                    help="what the package adds (default scenario)")
     nw.add_argument("--dir", default=None, help="where to write it (default ./NAME)")
 
     rp = sub.add_parser("replay", help="render a stored trial's policy (GIF, with the "
@@ -243,10 +260,10 @@ def cmd_list(args) -> int:
 
     print("methods (name, from, what):")
     for name, m in methods.registry().items():
-        print(f"  {name:<10} {str(methods.source(name)):<18} {first_line(m)}")
+        print(f"  {name:<10} {str(methods.source(name)):<26} {first_line(m)}")
     print("algorithms (name, from, hyperparameter table):")
     for name, a in algorithms.registry().items():
-        print(f"  {name:<10} {str(algorithms.source(name)):<18} {a.table_package}/{name}.yml")
+        print(f"  {name:<10} {str(algorithms.source(name)):<26} {a.table_package}/{name}.yml")
     print("experiments (dio-bench run NAME; dio_bench/experiments/experiments.yml):")
     for name in experiments.names():
         print(f"  {name:<12} {experiments.experiment(name).get('about', '')}")
@@ -391,10 +408,9 @@ def cmd_leaderboard(args) -> int:
     from dio_bench.store import Store
 
     if args.source is not None:
-        from dio_bench import export as export_mod
+        from dio_bench.submission import gather
 
-        export_mod.read(args.source)  # a missing file is an error, not an empty export
-        df = _frame(None, args.source)
+        df = gather(args.source)  # a missing file is an error, not an empty export
     else:
         df = _frame(Store(args.results, create=False), None)
     try:
@@ -404,6 +420,24 @@ def cmd_leaderboard(args) -> int:
     for path in paths:
         print(path)
     return 0
+
+
+def cmd_submit(args) -> int:
+    from dio_bench.submission import ROWS, submit
+
+    out = submit(args.export, args.out)
+    print(f"bundled into {out}: verify with dio-bench verify {out}; merge with "
+          f"dio-bench leaderboard --from leaderboards/trials.csv --from {out / ROWS}")
+    return 0
+
+
+def cmd_verify(args) -> int:
+    from dio_bench.submission import VERIFICATION, verify
+
+    passed = verify(args.bundle, args.trials, args.seed)
+    print(f"{'verified' if passed else 'NOT verified'}: {args.bundle} "
+          f"({Path(args.bundle) / VERIFICATION})")
+    return 0 if passed else 1
 
 
 def cmd_bench(args) -> int:
@@ -547,7 +581,7 @@ def _at_density(scenario, density: float):
 def cmd_new(args) -> int:
     from dio_bench.scaffold import scaffold
 
-    root = scaffold(args.name, args.dir)
+    root = scaffold(args.name, args.dir, args.kind)
     print(f"scaffolded {root}: pip install -e {root} && pytest {root}")
     return 0
 
@@ -565,7 +599,8 @@ def cmd_replay(args) -> int:
 
 COMMANDS = {"list": cmd_list, "run": cmd_run, "export": cmd_export,
             "leaderboard": cmd_leaderboard, "bench": cmd_bench,
-            "check": cmd_check, "nightly": cmd_nightly, "paper": cmd_paper, "new": cmd_new, "replay": cmd_replay}
+            "check": cmd_check, "nightly": cmd_nightly, "paper": cmd_paper, "new": cmd_new, "replay": cmd_replay,
+            "submit": cmd_submit, "verify": cmd_verify}
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -41,11 +41,12 @@ class Context:
     #: the learner masks actions (a masking method on an algorithm that has a masked class)
     masked: bool = False
 
+    def oracle(self):
+        """The oracle of this trial's rule pack (:class:`~dio_bench.oracle.Oracle`), loaded
+        as the trial allows (a pack that loads code or files only with ``--trust-rules``)."""
+        from dio_bench.oracle import Oracle
 
-def _oracle(ctx: Context):
-    from dio_bench.oracle import Oracle
-
-    return Oracle.from_file(ctx.rules, **({"trusted": True} if ctx.trusted else {}))
+        return Oracle.from_file(self.rules, **({"trusted": True} if self.trusted else {}))
 
 
 class Method(ABC):
@@ -113,7 +114,7 @@ class DIO(Method):
     def wrap(self, venv, ctx):
         from dio_bench.shaping import VecDIOReward
 
-        return VecDIOReward(venv, _oracle(ctx), ctx.scenario.adapter, ctx.alpha, ctx.scenario.S)
+        return VecDIOReward(venv, ctx.oracle(), ctx.scenario.adapter, ctx.alpha, ctx.scenario.S)
 
 
 class Penalty(Method):
@@ -156,7 +157,7 @@ class Potential(Method):
     def wrap(self, venv, ctx):
         from dio_bench.shaping import VecPotentialShaping
 
-        return VecPotentialShaping(venv, _oracle(ctx), ctx.scenario.adapter, ctx.alpha,
+        return VecPotentialShaping(venv, ctx.oracle(), ctx.scenario.adapter, ctx.alpha,
                                    ctx.scenario.S, ctx.gamma)
 
 
@@ -177,7 +178,7 @@ class ShieldMethod(Method):
             raise DioError(f"the shield needs a threshold tau in [0, 1], got {ctx.tau}")
         # no reward change: the unshaped wrapper records r_rl, the shield acts on actions
         inner = VecRealisedPenalty(venv, {}, {}, 0.0, ctx.scenario.S)
-        shield = Shield(_oracle(ctx), ctx.scenario.adapter, ctx.tau, venv.action_space.n)
+        shield = Shield(ctx.oracle(), ctx.scenario.adapter, ctx.tau, venv.action_space.n)
         return VecShield(inner, shield, masking=ctx.masked)
 
     def attach(self, model, venv) -> None:

@@ -111,8 +111,11 @@ class Registry(Generic[T]):
 
 def shaping_hash(obj: Any) -> str:
     """The sha256 of the files a plugin declares as shaping its numbers (its ``shapes``:
-    paths, relative to its module's folder), by default its class's source file."""
-    module_file = Path(inspect.getsourcefile(type(obj)) or "")
+    paths, relative to its module's folder: a learner's, its class's module), by default its
+    class's source file."""
+    # an entry that is data (a learner's Algorithm) names the module of its code itself
+    where = getattr(obj, "source_file", None)
+    module_file = Path(where() if where else inspect.getsourcefile(type(obj)) or "")
     declared = getattr(obj, "shapes", None) or (module_file.name,)
     h = hashlib.sha256()
     for name in sorted(declared):

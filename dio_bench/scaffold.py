@@ -1,4 +1,5 @@
-"""``dio-bench new NAME``: an installable scenario plugin package that works as generated.
+"""``dio-bench new NAME``: an installable scenario plugin package that works as generated
+(``--kind method|algorithm``: a method or learner package, :mod:`dio_bench.scaffold_plugins`).
 
 The package (``dio-bench-NAME``, import name ``dio_bench_NAME``) holds
 
@@ -321,32 +322,68 @@ FILES = {
 
 
 def names(name: str) -> dict[str, str]:
-    """The names a plugin called ``name`` uses: family, import package, file stem."""
+    """The names a plugin called ``name`` uses: family, import package, file stem, class."""
     if not _NAME.match(name):
         raise DioError(f"invalid name {name!r}: use lowercase letters, digits and single '-' "
                        f"(e.g. bridge, windy-bridge), starting with a letter")
     name_ = name.replace("-", "_")
     if keyword.iskeyword(name_):
         raise DioError(f"invalid name {name!r}: a Python keyword")
-    return {"name": name, "name_": name_, "pkg": f"dio_bench_{name_}"}
+    return {"name": name, "name_": name_, "pkg": f"dio_bench_{name_}",
+            "cls": "".join(part.capitalize() for part in name.split("-"))}
 
 
-def scaffold(name: str, directory: str | Path | None = None) -> Path:
-    """Write the plugin package for ``name`` into ``directory`` (default ``./NAME``), which
-    must not exist or be empty; returns it."""
+#: what ``dio-bench new --kind`` writes
+KINDS = ("scenario", "method", "algorithm")
+
+
+def _taken(name: str, kind: str) -> str | None:
+    """What already registers ``name`` as a ``kind`` (None where it is free)."""
+    from dio_bench import algorithms, methods
     from dio_bench.scenarios import families
 
+    registered = {"scenario": families, "method": methods.registry,
+                  "algorithm": algorithms.registry}[kind]()
+    if name not in registered:
+        return None
+    return {"scenario": "a scenario family", "method": "a method",
+            "algorithm": "an algorithm"}[kind] + f" {name!r}"
+
+
+def templates(name: str, kind: str) -> dict[str, str]:
+    """The files of a ``kind`` plugin called ``name``: path -> text."""
+    from dio_bench import scaffold_plugins
+
     subs = names(name)
-    if name in families():
-        raise DioError(f"a scenario family {name!r} is already registered; choose another name")
+    if kind == "scenario":
+        chosen = FILES
+    else:
+        spec = scaffold_plugins.KINDS[kind]
+        subs.update(kind=kind, group=spec["group"], module=spec["module"],
+                    target=subs["cls"] if kind == "method" else "ALGORITHM")
+        chosen = scaffold_plugins.files(kind)
+    return {Template(rel).substitute(subs): Template(text).substitute(subs)
+            for rel, text in chosen.items()}
+
+
+def scaffold(name: str, directory: str | Path | None = None, kind: str = "scenario") -> Path:
+    """Write the ``kind`` plugin package for ``name`` (a scenario family, a method or a
+    learner) into ``directory`` (default ``./NAME``), which must not exist or be empty;
+    returns it."""
+    if kind not in KINDS:
+        raise DioError(f"unknown kind {kind!r} (choose from {', '.join(KINDS)})")
+    written = templates(name, kind)
+    taken = _taken(name, kind)
+    if taken:
+        raise DioError(f"{taken} is already registered; choose another name")
     root = Path(directory) if directory is not None else Path(name)
     if root.exists() and (not root.is_dir() or any(root.iterdir())):
         raise DioError(f"{root} already exists and is not an empty directory")
     try:
-        for rel, text in FILES.items():
-            path = root / Template(rel).substitute(subs)
+        for rel, text in written.items():
+            path = root / rel
             path.parent.mkdir(parents=True, exist_ok=True)
-            path.write_text(Template(text).substitute(subs))
+            path.write_text(text)
     except OSError as err:
         raise DioError(f"cannot write the package into {root}: {err.strerror}") from None
     return root

@@ -15,6 +15,9 @@ ELSEWHERE = {
     ("docs/adding-a-scenario.md", "tests/test_lavagap.py"): "the tutorial's plugin",
     ("docs/adding-a-scenario.md", "leaderboards/lavagap-slippery.smoke.md"): "the tutorial's run",
     ("docs/extending.md", "dio_bench/rules/"): "an installed copy",
+    ("docs/adding-a-method.md", "tests/test_worst_hazard.py"): "the tutorial's plugin",
+    ("docs/adding-a-method.md", "leaderboards/gridworld-intermediate.smoke.md"):
+        "the tutorial's run",
     ("README.md", "paper/smoke/"): "a smoke run's output, ignored by git",
 }
 

@@ -4,6 +4,7 @@ a plugin's load the same way, say where they come from, and enter the trial id."
 from __future__ import annotations
 
 from importlib import metadata
+from pathlib import Path
 
 import pytest
 
@@ -48,8 +49,9 @@ def _with(monkeypatch, group, *extra):
     real = metadata.entry_points
 
     def entry_points(group=None, **kw):
-        found = list(real(group=group, **kw))
-        return found + [ep for g, ep in extra if g == group]
+        if group not in {g for g, _ in extra}:  # anyone else's lookup (fsspec's ...) unchanged
+            return real(**kw) if group is None else real(group=group, **kw)
+        return list(real(group=group, **kw)) + [ep for g, ep in extra if g == group]
 
     monkeypatch.setattr(plugins.metadata, "entry_points", entry_points)
     for registry in (methods.REGISTRY, algorithms.REGISTRY):
@@ -94,3 +96,17 @@ def test_a_plugin_learner_reads_its_own_table(monkeypatch):
     assert "ppo2" in algorithms.registry() and not algorithms.source("ppo2").builtin
     with pytest.raises(DioError, match="no hyperparameter table ppo2.yml"):
         algorithms.table("ppo2")
+
+
+def test_a_learner_s_shapes_are_files_beside_its_class_module():
+    """A learner entry is data (an Algorithm): what shapes its numbers lies beside the module
+    of the class it names, not beside dio_bench/algorithms.py."""
+    import json as json_module
+
+    entry = algorithms.Algorithm("decoding", "json:JSONDecoder", shapes=("decoder.py",))
+    assert entry.source_file() == json_module.__file__
+    expected = __import__("hashlib").sha256(
+        b"decoder.py\0" + (Path(json_module.__file__).parent / "decoder.py").read_bytes())
+    assert plugins.shaping_hash(entry) == expected.hexdigest()
+    with pytest.raises(DioError, match="declares nothere.py"):
+        plugins.shaping_hash(algorithms.Algorithm("x", "json:JSONDecoder", shapes=("nothere.py",)))

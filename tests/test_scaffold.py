@@ -3,6 +3,7 @@ installed (``pip install -e``) dio-bench lists, checks, trains and reports its s
 
 from __future__ import annotations
 
+import json
 import os
 import py_compile
 import re
@@ -141,3 +142,110 @@ def test_walkthrough_files_pass_their_own_tests(tmp_path):
                           capture_output=True, text=True, timeout=600, cwd=root, env=env)
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
     assert "3 passed" in proc.stdout
+
+
+@pytest.mark.parametrize("kind, files, entry", [
+    ("method", ["README.md", "pyproject.toml", "src/dio_bench_worst_hazard/__init__.py",
+                "src/dio_bench_worst_hazard/method.py", "tests/test_worst_hazard.py"],
+     '[project.entry-points."dio_bench.methods"]\n'
+     'worst-hazard = "dio_bench_worst_hazard.method:WorstHazard"'),
+    ("algorithm", ["README.md", "pyproject.toml", "src/dio_bench_worst_hazard/__init__.py",
+                   "src/dio_bench_worst_hazard/learner.py",
+                   "src/dio_bench_worst_hazard/worst-hazard.yml", "tests/test_worst_hazard.py"],
+     '[project.entry-points."dio_bench.algorithms"]\n'
+     'worst-hazard = "dio_bench_worst_hazard.learner:ALGORITHM"'),
+])
+def test_new_writes_a_method_or_learner_package(tmp_path, kind, files, entry):
+    root = tmp_path / kind
+    assert main(["new", "worst-hazard", "--kind", kind, "--dir", str(root)]) == 0
+    assert sorted(str(p.relative_to(root)) for p in root.rglob("*") if p.is_file()) == files
+    for path in root.rglob("*.py"):
+        py_compile.compile(str(path), doraise=True)
+    assert entry in (root / "pyproject.toml").read_text()
+
+
+@pytest.mark.parametrize("name, kind, expect", [
+    ("dio", "method", "a method 'dio' is already registered"),
+    ("ppo", "algorithm", "an algorithm 'ppo' is already registered"),
+    ("mine", "learner", "unknown kind 'learner'"),
+])
+def test_new_refuses_taken_names_and_unknown_kinds(tmp_path, name, kind, expect):
+    with pytest.raises(DioError, match=expect):
+        scaffold(name, tmp_path / "x", kind)
+    assert not (tmp_path / "x").exists()
+
+
+@pytest.mark.parametrize("kind", ["method", "algorithm"])
+def test_generated_method_and_learner_tests_pass_as_generated(tmp_path, kind):
+    """Their tests of behaviour pass from the source tree (the entry-point test needs the
+    package installed: the slow end-to-end test installs it)."""
+    root = scaffold("worst-hazard", tmp_path / kind, kind)
+    env = {**os.environ, "PYTHONPATH": str(root / "src")}
+    proc = subprocess.run([sys.executable, "-m", "pytest", "-q", "-p", "no:cacheprovider",
+                           "-k", "not finds_it"], capture_output=True, text=True, timeout=600,
+                          cwd=root, env=env)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-2000:]
+    assert "1 passed, 1 deselected" in proc.stdout
+
+
+@pytest.mark.slow
+def test_method_plugin_end_to_end(tmp_path):
+    """docs/adding-a-method.md, followed: scaffold, install into a fresh venv, test, list,
+    run, submit, verify (and a tampered bundle fails), merge onto the committed leaderboard."""
+    from dio_bench import export, submission
+
+    root = scaffold("worst-hazard", tmp_path / "worst-hazard", "method")
+    python = _venv(tmp_path / "venv")
+
+    def cli(*args: str, rc: int = 0) -> subprocess.CompletedProcess:
+        proc = subprocess.run([str(python), "-m", "dio_bench.cli", *args], capture_output=True,
+                              text=True, timeout=600, cwd=tmp_path)
+        assert proc.returncode == rc, proc.stdout[-2000:] + proc.stderr[-3000:]
+        return proc
+
+    subprocess.run([str(python), "-m", "pip", "install", "-q", "--no-deps",
+                    "--no-build-isolation", "-e", str(root)], check=True, timeout=600)
+    tested = subprocess.run([str(python), "-m", "pytest", "-q", "-p", "no:cacheprovider"],
+                            capture_output=True, text=True, timeout=600, cwd=root)
+    assert "2 passed" in tested.stdout, tested.stdout[-3000:]
+    listed = cli("list").stdout
+    assert re.search(r"worst-hazard\s+dio-bench-worst-hazard 0\.1\.0\s+Worst hazard", listed)
+    cli("run", "gridworld-intermediate", "--budget", "smoke", "--methods", "worst-hazard",
+        "--seeds", "1", "--frames", "2048", "--deploy-episodes", "5", "--results",
+        str(tmp_path / "my.sqlite"), "--export", str(tmp_path / "my.csv"), "--leaderboards",
+        str(tmp_path / "lb"), "--no-progress")
+    mine = export.read(tmp_path / "my.csv")
+    assert sorted(mine["method"]) == ["none", "worst-hazard"]
+    plugin = json.loads(mine.loc[mine["method"] == "worst-hazard", "identity"].iloc[0])
+    assert plugin["method"]["plugin"]["package"] == "dio-bench-worst-hazard"
+
+    cli("submit", "--export", "my.csv", "--out", "bundle")
+    verified = cli("verify", "bundle", "--trials", "2").stdout
+    assert verified.count("reproduce exactly") == 2 and verified.count("  reproduced") == 2
+    merged = tmp_path / "merged"
+    cli("leaderboard", "--from", str(COMMITTED), "--from", "bundle/rows.csv", "--out",
+        str(merged), "--no-figures")
+    page = (merged / "gridworld-intermediate.smoke.md").read_text()
+    assert "| worst-hazard (external) |" in page and "| none (external) |" in page
+    assert "2 (2 external)" in (merged / "README.md").read_text()
+
+    # one deploy_success cell changed: refused by the manifest's digests, naming the trial
+    rows = tmp_path / "bundle" / submission.ROWS
+    df = export.read(rows)
+    tid = df.loc[df["method"] == "worst-hazard", "trial_id"].iloc[0]
+    df.loc[df["trial_id"] == tid, "deploy_success"] = 1 - df.loc[df["trial_id"] == tid,
+                                                                  "deploy_success"]
+    rows.write_text(export.to_text(df))
+    err = cli("verify", "bundle", rc=2).stderr
+    assert tid in err and "changed after dio-bench submit" in err
+    # ... and changed with its digest too: the rerun does not reproduce it
+    manifest_path = tmp_path / "bundle" / submission.MANIFEST
+    manifest = json.loads(manifest_path.read_text())
+    manifest["trials"][tid]["row"] = submission.row_digest(export.read(rows).set_index(
+        "trial_id", drop=False).loc[tid])
+    manifest_path.write_text(json.dumps(manifest))
+    out = cli("verify", "bundle", "--trials", "2", rc=1).stdout
+    assert "NOT reproduced: deploy_success" in out and "NOT verified" in out
+
+
+COMMITTED = Path(__file__).resolve().parents[1] / "leaderboards" / "trials.csv"

@@ -130,7 +130,8 @@ def section(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
                                "converged": int((g["convergence"] == "converged").sum()),
                                "collapsed": int((g["convergence"] == "collapsed").sum()),
                                "frames_trained": ",".join(str(int(f)) for f in
-                                                          sorted(set(g["frames_trained"])))}
+                                                          sorted(set(g["frames_trained"]))),
+                               "external": external(g)}
         for m in metrics:
             row[m.column] = stats.iqm(g[m.column].tolist())
         cells.append(row)
@@ -144,7 +145,7 @@ def section(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
                 a_vals, b_vals = stats.pairs(by_seed(g, m.column), by_seed(b, m.column))
                 comps.append({
                     "method": method, "rules": rules, "alpha": alpha, "tau": tau,
-                    "beta": row["beta"],
+                    "beta": row["beta"], "external": row["external"],
                     "baseline": base, "metric": m.column, "title": m.title,
                     "lower_is_better": m.lower_is_better, "fmt": m.fmt,
                     "diff": stats.paired_difference(a_vals, b_vals),
@@ -167,10 +168,17 @@ def _holm(p: float, word: str = "Holm p") -> str:
     return f"{word} < {cell[1:]}" if cell.startswith("<") else f"{word} = {cell}"
 
 
+def external(g: pd.DataFrame) -> bool:
+    """Does an arm hold rows submitted from elsewhere (a verified bundle's, merged by
+    :func:`dio_bench.submission.gather`)?"""
+    return "submission" in g.columns and bool((g["submission"] != "").any())
+
+
 def _arm(r) -> str:
-    """The method, with the shield's threshold."""
+    """The method, with the shield's threshold; marked where its rows were run elsewhere."""
     tau = r.get("tau")
-    return r["method"] if tau is None or pd.isna(tau) else f"{r['method']} τ={tau:g}"
+    arm = r["method"] if tau is None or pd.isna(tau) else f"{r['method']} τ={tau:g}"
+    return f"{arm} (external)" if r.get("external") else arm
 
 
 def cells_markdown(cells: pd.DataFrame, metrics: list[Metric]) -> str:
@@ -217,7 +225,7 @@ def best_arms_markdown(cells: pd.DataFrame, comps: pd.DataFrame) -> str:
         by = {r["metric"]: r for _, r in c.iterrows()}
         if not by:
             continue
-        arm = _arm({"method": method, "tau": best.tau})
+        arm = _arm({"method": method, "tau": best.tau, "external": best.external})
         weight = f"τ = {best.tau:g}" if not pd.isna(best.tau) else f"β = {best.beta:g}"
         cell = lambda m: by[m]["diff"].cell(difference_fmt(m)) if m in by else "–"
         rows.append(f"| {arm} | {rules or '–'} | {weight} | "
