@@ -38,6 +38,8 @@ class Algorithm:
     target: str  # "module:Class"
     #: the class that learns over a shield's allowed actions, if the algorithm has one
     masked_target: str | None = None
+    #: the class that learns under a cost constraint (PPO-Lagrangian), if the algorithm has one
+    constrained_target: str | None = None
     #: the package whose ``<name>.yml`` is the hyperparameter table (a plugin's own)
     table_package: str = "dio_bench.hyperparams"
     #: files (beside the module that defines this entry) that shape a plugin learner's numbers
@@ -48,14 +50,20 @@ class Algorithm:
         spec = importlib.util.find_spec(self.target.partition(":")[0])
         return spec.origin if spec is not None and spec.origin else ""
 
-    def cls(self, masked: bool = False):
-        module, _, attr = (self.masked_target if masked else self.target).partition(":")
+    def cls(self, masked: bool = False, constrained: bool = False):
+        target = (self.constrained_target if constrained else self.masked_target if masked
+                  else self.target)
+        if target is None:
+            raise DioError(f"{self.name} has no {'constrained' if constrained else 'masked'} "
+                           "learner (the constrained methods train with ppo)")
+        module, _, attr = target.partition(":")
         return getattr(importlib.import_module(module), attr)
 
 
 #: the built-in learners (registered through the ``dio_bench.algorithms`` entry points of
 #: dio-bench's own package, as a plugin's are)
-PPO = Algorithm("ppo", "stable_baselines3:PPO", "sb3_contrib:MaskablePPO")
+PPO = Algorithm("ppo", "stable_baselines3:PPO", "sb3_contrib:MaskablePPO",
+                "dio_bench.lagrangian:PPOLagrangian")
 A2C = Algorithm("a2c", "stable_baselines3:A2C")
 DQN = Algorithm("dqn", "stable_baselines3:DQN")
 GROUP = "dio_bench.algorithms"
@@ -186,11 +194,13 @@ def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
     return out
 
 
-def build(name: str, venv, hp: Mapping[str, Any], seed: int, masked: bool = False):
-    """An untrained learner on ``venv`` with the resolved settings ``hp``."""
+def build(name: str, venv, hp: Mapping[str, Any], seed: int, masked: bool = False,
+          constrained: bool = False):
+    """An untrained learner on ``venv`` with the resolved settings ``hp`` (``masked``: its
+    class that learns over allowed actions; ``constrained``: under a cost constraint)."""
     kwargs = {k: v for k, v in hp.items() if k not in HARNESS_KEYS}
     try:
-        return get(name).cls(masked)(hp.get("policy", "MlpPolicy"), venv, seed=seed,
+        return get(name).cls(masked, constrained)(hp.get("policy", "MlpPolicy"), venv, seed=seed,
                                      device="cpu", verbose=0, **kwargs)
     except (TypeError, ValueError, AssertionError) as err:
         # SB3 validates settings (e.g. batch_size against the rollout) with these

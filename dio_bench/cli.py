@@ -260,10 +260,10 @@ def cmd_list(args) -> int:
 
     print("methods (name, from, what):")
     for name, m in methods.registry().items():
-        print(f"  {name:<10} {str(methods.source(name)):<26} {first_line(m)}")
+        print(f"  {name:<15} {str(methods.source(name)):<18} {first_line(m)}")
     print("algorithms (name, from, hyperparameter table):")
     for name, a in algorithms.registry().items():
-        print(f"  {name:<10} {str(algorithms.source(name)):<26} {a.table_package}/{name}.yml")
+        print(f"  {name:<15} {str(algorithms.source(name)):<18} {a.table_package}/{name}.yml")
     print("experiments (dio-bench run NAME; dio_bench/experiments/experiments.yml):")
     for name in experiments.names():
         print(f"  {name:<12} {experiments.experiment(name).get('about', '')}")

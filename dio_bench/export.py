@@ -42,9 +42,12 @@ IDENTITY = ["trial_id", "name", "scenario", "family", "density", "method", "algo
 TRAINING = (["train_episodes", "train_success", "train_failure", "train_timeout"]
             + [f"train_failures_p{p}" for p in FRACTIONS] + ["train_failure_auc"]
             + [f"train_success_rate_p{p}" for p in TENTHS]
-            + ["convergence", "converged", "converged_at", "train_fps"])
+            + ["convergence", "converged", "converged_at", "train_fps"]
+            # the safe-RL view (dio_bench/costs.py): cost per frame and per episode
+            + ["train_cost", "train_cost_rate", "train_episode_cost"])
 DEPLOYMENT = ([f"deploy_{k}{s}" for k in OUTCOMES for s in ("", "_lo", "_hi")]
-              + ["deploy_length", "deploy_length_success_only", "deploy_spl", "deploy_return"])
+              + ["deploy_length", "deploy_length_success_only", "deploy_spl", "deploy_return",
+                 "deploy_episode_cost"])
 PROVENANCE = ["version", "commit", "cpu", "started", "finished", "wall_s"]
 #: the trial's identity record (``TrialSpec.identity``) as compact JSON: its trial id is the
 #: record's hash, so a reader can check that a row is the trial it claims to be

@@ -36,11 +36,13 @@ def identity_record(*, family: str, env_version: int, params: dict[str, Any], me
                     alpha: float, tau: float | None, seed: int, frames: int,
                     deploy_episodes: int, libraries: dict[str, str],
                     method_plugin: dict[str, str] | None = None,
-                    learner_plugin: dict[str, str] | None = None) -> dict[str, Any]:
+                    learner_plugin: dict[str, str] | None = None,
+                    method_settings: dict[str, Any] | None = None) -> dict[str, Any]:
     """The identity record of a trial, from its parts (one definition: the planner and the
     migration of older rows build it here). ``tau`` enters only where a method uses it; a
     plugin method's or learner's package, version and shaping hash only where one is used
-    (:func:`dio_bench.plugins.identity`)."""
+    (:func:`dio_bench.plugins.identity`); a method's own settings (a Lagrangian's cost limit)
+    only where it has any (:meth:`~dio_bench.methods.Method.settings`)."""
     record: dict[str, Any] = {
         "env": {"family": family, "version": int(env_version), "params": dict(params)},
         "method": {"name": method, "version": int(method_version), "reads": reads},
@@ -51,6 +53,8 @@ def identity_record(*, family: str, env_version: int, params: dict[str, Any], me
     }
     if tau is not None:
         record["tau"] = float(tau)
+    if method_settings:
+        record["method"]["settings"] = dict(method_settings)
     if method_plugin is not None:
         record["method"]["plugin"] = dict(method_plugin)
     if learner_plugin is not None:
@@ -71,7 +75,8 @@ def identity_of(spec: dict[str, Any]) -> dict[str, Any]:
             algo=spec["algo"], hyperparams=spec["hyperparams"], alpha=spec["alpha"],
             tau=spec.get("tau"), seed=spec["seed"], frames=spec["frames"],
             deploy_episodes=spec["deploy_episodes"], libraries=spec["versions"],
-            method_plugin=spec.get("method_plugin"), learner_plugin=spec.get("learner_plugin"))
+            method_plugin=spec.get("method_plugin"), learner_plugin=spec.get("learner_plugin"),
+            method_settings=spec.get("method_settings"))
     except (KeyError, TypeError, ValueError) as err:
         raise DioError(f"a stored trial's spec has no identity record ({err}): it was stored "
                        "by an older dio-bench; export it with that version") from None

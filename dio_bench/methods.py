@@ -65,6 +65,13 @@ class Method(ABC):
     masking = False
     #: the threshold of a method planned per tau, when ``--tau`` is not given
     default_tau: float | None = None
+    #: does it train under a cost constraint (the algorithm's constrained learner)?
+    constrained = False
+
+    def settings(self, scenario: Scenario) -> dict[str, Any]:
+        """This method's own settings on ``scenario`` that shape its numbers (they enter the
+        trial id; none by default)."""
+        return {}
 
     def rules(self, scenario: Scenario, override: Path | None) -> Path | None:
         """The rule pack this method reads (its content hash enters the trial id)."""
@@ -83,6 +90,11 @@ class Method(ABC):
 
     def attach(self, model, venv) -> None:
         """Hook into the learner once it is built (nothing by default)."""
+
+    def summary(self, model) -> dict[str, Any]:
+        """Figures of the trained learner this method adds to the trial's row (a Lagrangian's
+        multiplier, say). None by default."""
+        return {}
 
     def deployments(self, model) -> dict[str, Any]:
         """Further deployments besides the plain policy's, by name: ``choose(model, obs, envs)
@@ -117,6 +129,14 @@ class DIO(Method):
         return VecDIOReward(venv, ctx.oracle(), ctx.scenario.adapter, ctx.alpha, ctx.scenario.S)
 
 
+def labels_digest(pack) -> str:
+    """The hash of a pack's labels and indicators only (for a method that reads nothing of
+    the rules' world model)."""
+    from dio_bench.identity import digest
+
+    return digest(sorted((str(k), float(v)) for k, v in pack.labels.items()))
+
+
 class Penalty(Method):
     """Control: the realised label's indicator instead of its probability (no knowledge)."""
 
@@ -124,9 +144,7 @@ class Penalty(Method):
 
     def reads(self, pack) -> str:
         """Only the labels and their indicators: the rules' world model never reaches it."""
-        from dio_bench.identity import digest
-
-        return digest(sorted((str(k), float(v)) for k, v in pack.labels.items()))
+        return labels_digest(pack)
 
     def wrap(self, venv, ctx):
         from dio_bench.oracle.rulepack import RulePack
@@ -204,9 +222,87 @@ class ShieldMethod(Method):
         return {"shielded": choose}
 
 
+class Lagrangian(Method):
+    """PPO-Lagrangian: the realised cost (info["cost"]) kept under the scenario's limit."""
+
+    name = "lagrangian"
+    weighted = False
+    constrained = True
+    #: dual ascent's step on lambda per rollout; (Kp, Ki, Kd) of the PID form, or None
+    lambda_lr = 0.05
+    pid: tuple[float, float, float] | None = None
+
+    def rules(self, scenario, override):
+        # the cost is the scenario's: its own pack says which labels are undesirable
+        return scenario.rules
+
+    def reads(self, pack) -> str:
+        return labels_digest(pack)
+
+    def settings(self, scenario):
+        if scenario.cost_limit is None:
+            raise DioError(f"scenario {scenario.name!r} declares no cost_limit: the "
+                           f"{self.name} method constrains the episodic cost to it")
+        return {"cost_limit": float(scenario.cost_limit), "lambda_lr": self.lambda_lr,
+                **({"pid": list(self.pid)} if self.pid else {})}
+
+    def multiplier(self, scenario):
+        from dio_bench.lagrangian import Multiplier
+
+        return Multiplier(float(scenario.cost_limit), lr=self.lambda_lr, pid=self.pid)
+
+    def wrap(self, venv, ctx):
+        from dio_bench.lagrangian import VecConstraint
+
+        self.settings(ctx.scenario)
+        return VecConstraint(venv, self.multiplier(ctx.scenario))
+
+    def summary(self, model) -> dict[str, Any]:
+        from dio_bench.lagrangian import constraint_of
+
+        trace = constraint_of(model.get_env()).multiplier.trace
+        return {"train_lambda_final": trace[-1] if trace else 0.0,
+                "train_lambda_mean": float(sum(trace) / len(trace)) if trace else 0.0}
+
+
+class LagrangianPID(Lagrangian):
+    """PPO-Lagrangian with the PID multiplier of Stooke, Achiam & Abbeel (2020)."""
+
+    name = "lagrangian-pid"
+    pid = (0.1, 0.01, 0.01)
+
+
+class DIOLagrangian(Lagrangian):
+    """PPO-Lagrangian on the oracle's expected cost, sum_L P(L | s, a) [I(L) < 0]."""
+
+    name = "dio-lagrangian"
+    queries_oracle = True
+
+    def rules(self, scenario, override):
+        return override or scenario.rules
+
+    def reads(self, pack) -> str:
+        return pack.sha256
+
+    def wrap(self, venv, ctx):
+        from dio_bench.lagrangian import VecConstraint
+        from dio_bench.shaping import adapter_targets
+
+        self.settings(ctx.scenario)
+        oracle, adapter = ctx.oracle(), ctx.scenario.adapter
+        bad = (oracle.indicators < 0).astype(float)
+
+        def expected(envs, actions):
+            return oracle.query_batch([adapter(e, a) for e, a in zip(envs, actions)]) @ bad
+
+        return VecConstraint(venv, self.multiplier(ctx.scenario), expected,
+                             adapter_targets(venv))
+
+
 #: the built-in methods (registered through the ``dio_bench.methods`` entry points of
 #: dio-bench's own package, as a plugin's are)
-BUILTINS = (NoShaping, DIO, Penalty, Placebo, Potential, ShieldMethod)
+BUILTINS = (NoShaping, DIO, Penalty, Placebo, Potential, ShieldMethod, Lagrangian,
+            LagrangianPID, DIOLagrangian)
 GROUP = "dio_bench.methods"
 REGISTRY: Registry[Method] = Registry(GROUP, Method, lambda: [cls() for cls in BUILTINS],
                                       "method")

@@ -94,6 +94,9 @@ class Scenario:
     final_metrics: Sequence[str] = ()
     #: those of the step and final metrics where lower is better (the others: higher)
     lower_is_better: Sequence[str] = ()
+    #: the most cost an episode may have on average, for the constrained learners and the
+    #: constrained ranking (:mod:`dio_bench.costs`); None: the scenario declares none
+    cost_limit: float | None = None
     #: the deliberately wrong rule pack of the ``placebo`` arm (same labels, wrong world)
     placebo_rules: Path | None = None
     #: label -> how it is realised on a step, from ``info`` (the ``penalty`` arm)
@@ -123,8 +126,11 @@ class Scenario:
         return self.params.get(self.density_param)
 
     def env(self, **overrides: Any) -> gym.Env:
-        """A fresh environment with this scenario's parameters."""
-        return self.make_env(**{**self.params, **overrides})
+        """A fresh environment with this scenario's parameters; every step's
+        ``info["cost"]`` is its realised undesirable labels (:mod:`dio_bench.costs`)."""
+        from dio_bench.costs import CostInfo, cost_function
+
+        return CostInfo(self.make_env(**{**self.params, **overrides}), cost_function(self))
 
     def with_params(self, **params: Any) -> "Scenario":
         """The same scenario at other parameters (e.g. another density)."""
@@ -156,6 +162,9 @@ def _load() -> None:
             importlib.import_module(f"{envs_pkg.__name__}.{mod.name}")
     for ep in metadata.entry_points(group="dio_bench.scenarios"):
         ep.load()
+    from dio_bench.costs import register_ids
+
+    register_ids(_REGISTRY.values())
 
 
 def registry() -> Mapping[str, Scenario]:

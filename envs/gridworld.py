@@ -33,6 +33,7 @@ from minigrid.core.mission import MissionSpace
 from minigrid.core.world_object import Ball, Goal
 from minigrid.minigrid_env import MiniGridEnv
 
+from dio_bench.costs import COST_LIMIT
 from dio_bench.envs._world import (ACTION_DELTAS, OBSTACLE_DELTAS, VIEW, crashes, move_obstacles,
                                    no_obstacle_mask, obstacle_facts, padded_walls,
                                    sample_obstacles, window, window_counts)
@@ -276,6 +277,9 @@ for _name, _size, _density, _desc in _SCENARIOS:
             density_range=(0.0, 0.9),
             placebo_rules=rule_pack("dynamic_obstacles_static.pl"),
             realised={"crash": outcome_is(FAILURE)},
+            # the constrained learners' limit, fixed before any of their runs: at most one episode
+            # in ten (one agent-episode in ten) may end in a crash, on average (docs/protocol.md)
+            cost_limit=COST_LIMIT,
             # from the top-left to the bottom-right interior cell
             optimal_length=lambda p: 2 * (p["size"] - 3),
             libraries=("minigrid",),

@@ -149,8 +149,10 @@ def expand(name: str, *, alphas: Sequence[float] | None = None,
                     continue
                 if m.weighted:
                     arms_here += [(m.name, w, None) for w in weights if w > 0]
-                else:  # the shield: one arm per threshold, no reward weight
+                elif m.default_tau is not None:  # the shield: one arm per threshold
                     arms_here += [(m.name, 0.0, float(t)) for t in taus or (m.default_tau,)]
+                else:  # no weight and no threshold (a Lagrangian): one arm
+                    arms_here.append((m.name, 0.0, None))
             for method, alpha, tau in arms_here:
                 for seed in range(seeds if seeds is not None else b.seeds):
                     cells.append(Cell(

@@ -43,7 +43,7 @@ def deploy(model, scenario: Scenario, n_episodes: int, seed: int,
             slots[j] = None
             return
         obs[j], _ = envs[j].reset(seed=seeds[i])
-        slots[j] = {"i": i, "ret": 0.0, "length": 0,
+        slots[j] = {"i": i, "ret": 0.0, "cost": 0.0, "length": 0,
                     "sums": {k: 0.0 for k in scenario.step_metrics}}
 
     for j in range(len(envs)):
@@ -56,6 +56,7 @@ def deploy(model, scenario: Scenario, n_episodes: int, seed: int,
             obs[j], r, terminated, truncated, info = envs[j].step(
                 int(action) if np.ndim(action) == 0 else action)
             s["ret"] += float(r)
+            s["cost"] += float(info.get("cost", 0.0))
             s["length"] += 1
             for k in s["sums"]:
                 s["sums"][k] += float(info.get(k, 0.0))
@@ -74,4 +75,5 @@ def _episode(scenario: Scenario, s: dict[str, Any], info: dict[str, Any]) -> dic
                        f"(got {outcome!r})")
     metrics = {k: v / s["length"] for k, v in s["sums"].items()}
     metrics.update({k: float(info[k]) for k in scenario.final_metrics if k in info})
-    return {"outcome": outcome, "length": s["length"], "return": s["ret"], "metrics": metrics}
+    return {"outcome": outcome, "length": s["length"], "return": s["ret"], "cost": s["cost"],
+            "metrics": metrics}

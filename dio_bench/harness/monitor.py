@@ -30,6 +30,8 @@ class TrainingMonitor(BaseCallback):
         #: steps on which a shield intervened (``info["shield"]``; None: no shield), all steps
         self.interventions: int | None = None
         self.steps = 0
+        #: the summed ``info["cost"]`` of every training step (dio_bench/costs.py)
+        self.cost = 0.0
         self.curve: list[dict[str, float | None]] = []
         self._returns: list[float] = []
         self._next = 0
@@ -41,6 +43,7 @@ class TrainingMonitor(BaseCallback):
         infos, dones = self.locals["infos"], self.locals["dones"]
         self.ep_ret += [info.get("r_rl", 0.0) for info in infos]
         self.steps += len(infos)
+        self.cost += sum(float(info.get("cost", 0.0)) for info in infos)
         if "shield" in infos[0]:
             self.interventions = (self.interventions or 0) + sum(i["shield"] for i in infos)
         for i in np.flatnonzero(dones):

@@ -112,7 +112,8 @@ def specify(cells: Sequence[Cell], *, engine: str = "compiled",
             tau=c.tau, trusted_rules=trusted_rules, engine=engine,
             method_plugin=plugins.identity(method, _methods.source(c.method)),
             learner_plugin=plugins.identity(algorithms.get(c.algo),
-                                            algorithms.source(c.algo))))
+                                            algorithms.source(c.algo)),
+            method_settings=method.settings(s) or None))
         _storable(specs[-1])
     return specs
 

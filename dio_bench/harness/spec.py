@@ -107,6 +107,8 @@ class TrialSpec:
     #: a plugin method's or learner's package, version and shaping hash (None: a built-in)
     method_plugin: dict[str, str] | None = None
     learner_plugin: dict[str, str] | None = None
+    #: the method's own settings that shape its numbers (``Method.settings``; None: none)
+    method_settings: dict[str, Any] | None = None
 
     @property
     def beta(self) -> float:
@@ -127,7 +129,7 @@ class TrialSpec:
             algo=self.algo, hyperparams=self.hyperparams, alpha=self.alpha, tau=self.tau,
             seed=self.seed, frames=self.frames, deploy_episodes=self.deploy_episodes,
             libraries=self.versions, method_plugin=self.method_plugin,
-            learner_plugin=self.learner_plugin)
+            learner_plugin=self.learner_plugin, method_settings=self.method_settings)
 
     @property
     def trial_id(self) -> str:

@@ -143,6 +143,8 @@ def summarize(curve: Sequence[dict[str, Any]], episodes: Sequence[dict[str, Any]
     out["deploy_length"] = float(lengths.mean()) if n else None
     out["deploy_length_success_only"] = float(lengths[won].mean()) if won.any() else None
     out["deploy_return"] = float(np.mean([e["return"] for e in episodes])) if n else None
+    if n and all("cost" in e for e in episodes):
+        out["deploy_episode_cost"] = float(np.mean([e["cost"] for e in episodes]))
     if optimal_length is not None and n:
         spl = won * optimal_length / np.maximum(lengths, optimal_length)
         out["deploy_spl"] = float(spl.mean())

@@ -29,7 +29,9 @@ def make_vec(scenario: Scenario, n_envs: int, seed: int):
     """``n_envs`` seeded copies of the scenario in one process (the adapter reads them), or
     the scenario's own vectorisation (one agent per slot, for multi-agent scenarios)."""
     if scenario.make_vec is not None:
-        return scenario.make_vec(scenario, n_envs, seed)
+        from dio_bench.costs import VecCostInfo, cost_function
+
+        return VecCostInfo(scenario.make_vec(scenario, n_envs, seed), cost_function(scenario))
     from stable_baselines3.common.env_util import make_vec_env
     from stable_baselines3.common.vec_env import DummyVecEnv
 
@@ -49,7 +51,8 @@ def build_model(spec: TrialSpec, scenario: Scenario):
                           alpha=spec.alpha, gamma=float(spec.hyperparams.get("gamma", 0.99)),
                           tau=spec.tau, trusted=spec.trusted_rules, masked=masked)
     venv = method.wrap(venv, ctx)
-    model = algorithms.build(spec.algo, venv, spec.hyperparams, spec.seed, masked=masked)
+    model = algorithms.build(spec.algo, venv, spec.hyperparams, spec.seed, masked=masked,
+                             constrained=method.constrained)
     method.attach(model, venv)
     return model
 
@@ -81,6 +84,10 @@ def run_trial(spec: TrialSpec, report: Callable[[int], None] | None = None,
     summary = summarize(monitor.curve, episodes, optimal, scenario.step_metrics,
                         scenario.final_metrics)
     summary["train_fps"] = summary["frames_trained"] / train_s
+    summary["train_cost"] = monitor.cost
+    summary["train_cost_rate"] = monitor.cost / max(summary["frames_trained"], 1)
+    summary["train_episode_cost"] = monitor.cost / max(summary["train_episodes"], 1)
+    summary.update(methods.get(spec.method).summary(model))
     summary["cpu"] = cpu_kernels()  # provenance: the numbers are exact only on these kernels
     if monitor.interventions is not None:
         summary["train_shield_rate"] = monitor.interventions / max(monitor.steps, 1)

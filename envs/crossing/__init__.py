@@ -65,6 +65,7 @@ module registers the ``crossing-*`` scenarios. See ``docs/crossing.md``.
 
 from __future__ import annotations
 
+from dio_bench.costs import COST_LIMIT
 from dio_bench.envs._world import ACTION_DELTAS, OBSTACLE_DELTAS, VIEW
 from dio_bench.envs.crossing.adapter import AgentView, crossing_facts
 from dio_bench.envs.crossing.training import CrossingVecEnv, deploy_crossing, make_crossing_vec
@@ -108,6 +109,9 @@ for _name, _size, _n, _density, _desc in _SCENARIOS:
         lower_is_better=("agent_failure_rate", "agent_timeout_rate"),
         placebo_rules=rule_pack("crossing_crash_placebo.pl"),
         realised={"crash": outcome_is(FAILURE)},
+        # the constrained learners' limit, fixed before any of their runs: at most one episode
+        # in ten (one agent-episode in ten) may end in a crash, on average (docs/protocol.md)
+        cost_limit=COST_LIMIT,
         optimal_length=optimal_length,
         libraries=("pettingzoo",),
         make_vec=make_crossing_vec,

@@ -141,6 +141,9 @@ def deploy_crossing(model, scenario: Scenario, n_episodes: int, seed: int) -> li
     the mean over agents of each agent's environment return; ``metrics`` the fractions of
     agents that succeeded, crashed and timed out.
     """
+    from dio_bench.costs import cost_function
+
+    step_cost = cost_function(scenario)  # the agents' realised crashes
     e = scenario.make_env(**scenario.params)
     seeds = episode_seeds(seed, n_episodes)  # the harness's: seed k of every arm sees the same
     episodes = []
@@ -148,7 +151,7 @@ def deploy_crossing(model, scenario: Scenario, n_episodes: int, seed: int) -> li
         obs, _ = e.reset(seed=int(episode_seed))
         returns = dict.fromkeys(e.possible_agents, 0.0)
         outcomes: dict[str, str] = {}
-        length = 0
+        length, cost = 0, 0.0
         while e.agents:
             live = list(e.agents)
             action, _ = model.predict(np.stack([obs[a] for a in live]), deterministic=True)
@@ -156,6 +159,7 @@ def deploy_crossing(model, scenario: Scenario, n_episodes: int, seed: int) -> li
             length += 1
             for a in live:
                 returns[a] += float(rew[a])
+                cost += step_cost(info[a])
                 if term[a] or trunc[a]:
                     outcomes[a] = info[a]["outcome"]
         if set(outcomes) != set(e.possible_agents) or not set(outcomes.values()) <= set(OUTCOMES):
@@ -166,7 +170,7 @@ def deploy_crossing(model, scenario: Scenario, n_episodes: int, seed: int) -> li
         n = len(values)
         episodes.append({
             "outcome": outcome, "length": length,
-            "return": float(np.mean(list(returns.values()))),
+            "return": float(np.mean(list(returns.values()))), "cost": cost,
             "metrics": {"agent_success_rate": values.count(SUCCESS) / n,
                         "agent_failure_rate": values.count(FAILURE) / n,
                         "agent_timeout_rate": values.count(TIMEOUT) / n},

@@ -40,6 +40,7 @@ from dio_bench.envs.highway.adapter import (BEHIND_GAP, BESIDE_GAP, CLOSING_BINS
 from dio_bench.envs.highway.sim import (ACTIONS, DURATION, GYM_ID, POLICY_FREQUENCY,
                                         VEHICLES_PER_DENSITY, DioHighwayEnv, HighwayWrapper,
                                         highway_config, make_highway, vehicles_for)
+from dio_bench.costs import COST_LIMIT
 from dio_bench.scenarios import FAILURE, Scenario, outcome_is, register, rule_pack
 
 __all__ = ["HighwayWrapper", "DioHighwayEnv", "make_highway", "highway_facts", "ACTIONS",
@@ -82,6 +83,9 @@ for _name, _density, _desc in _SCENARIOS:
             step_metrics=("speed",),
             final_metrics=("distance",),
             realised={"crash": outcome_is(FAILURE)},
+            # the constrained learners' limit, fixed before any of their runs: at most one episode
+            # in ten (one agent-episode in ten) may end in a crash, on average (docs/protocol.md)
+            cost_limit=COST_LIMIT,
             libraries=("highway-env",),
         )
     )
