@@ -16,7 +16,7 @@ import importlib
 import importlib.util
 import inspect
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from functools import lru_cache
 from importlib import resources
 from typing import Any, Mapping, Sequence
@@ -38,8 +38,9 @@ class Algorithm:
     target: str  # "module:Class"
     #: the class that learns over a shield's allowed actions, if the algorithm has one
     masked_target: str | None = None
-    #: the class that learns under a cost constraint (PPO-Lagrangian), if the algorithm has one
-    constrained_target: str | None = None
+    #: the classes a method may require instead ("module:Class" by the method's ``learner``:
+    #: ``constrained`` for PPO-Lagrangian, ``logic-shield`` for PLPG)
+    variants: Mapping[str, str] = field(default_factory=dict)
     #: the package whose ``<name>.yml`` is the hyperparameter table (a plugin's own)
     table_package: str = "dio_bench.hyperparams"
     #: files (beside the module that defines this entry) that shape a plugin learner's numbers
@@ -50,12 +51,14 @@ class Algorithm:
         spec = importlib.util.find_spec(self.target.partition(":")[0])
         return spec.origin if spec is not None and spec.origin else ""
 
-    def cls(self, masked: bool = False, constrained: bool = False):
-        target = (self.constrained_target if constrained else self.masked_target if masked
-                  else self.target)
-        if target is None:
-            raise DioError(f"{self.name} has no {'constrained' if constrained else 'masked'} "
-                           "learner (the constrained methods train with ppo)")
+    def cls(self, masked: bool = False, variant: str | None = None):
+        """The learner class: its own, its masked one, or the ``variant`` a method needs."""
+        if variant is not None and variant not in self.variants:
+            having = [n for n, a in registry().items() if variant in a.variants]
+            raise DioError(f"{self.name} has no {variant} learner (the methods that need one "
+                           f"train with {', '.join(having) or 'no algorithm here'})")
+        target = (self.variants[variant] if variant is not None
+                  else self.masked_target if masked else self.target)
         module, _, attr = target.partition(":")
         return getattr(importlib.import_module(module), attr)
 
@@ -63,7 +66,8 @@ class Algorithm:
 #: the built-in learners (registered through the ``dio_bench.algorithms`` entry points of
 #: dio-bench's own package, as a plugin's are)
 PPO = Algorithm("ppo", "stable_baselines3:PPO", "sb3_contrib:MaskablePPO",
-                "dio_bench.lagrangian:PPOLagrangian")
+                variants={"constrained": "dio_bench.lagrangian:PPOLagrangian",
+                          "logic-shield": "dio_bench.logic_shield:PPOLogicShield"})
 A2C = Algorithm("a2c", "stable_baselines3:A2C")
 DQN = Algorithm("dqn", "stable_baselines3:DQN")
 GROUP = "dio_bench.algorithms"
@@ -195,13 +199,14 @@ def parse_overrides(pairs: Sequence[str]) -> dict[str, Any]:
 
 
 def build(name: str, venv, hp: Mapping[str, Any], seed: int, masked: bool = False,
-          constrained: bool = False):
+          variant: str | None = None, **extra: Any):
     """An untrained learner on ``venv`` with the resolved settings ``hp`` (``masked``: its
-    class that learns over allowed actions; ``constrained``: under a cost constraint)."""
+    class that learns over allowed actions; ``variant``: the class a method needs, with the
+    method's ``extra`` settings)."""
     kwargs = {k: v for k, v in hp.items() if k not in HARNESS_KEYS}
     try:
-        return get(name).cls(masked, constrained)(hp.get("policy", "MlpPolicy"), venv, seed=seed,
-                                     device="cpu", verbose=0, **kwargs)
+        return get(name).cls(masked, variant)(hp.get("policy", "MlpPolicy"), venv, seed=seed,
+                                     device="cpu", verbose=0, **kwargs, **extra)
     except (TypeError, ValueError, AssertionError) as err:
         # SB3 validates settings (e.g. batch_size against the rollout) with these
         raise DioError(f"{name} cannot be built with {dict(kwargs)}: {err}") from None

@@ -65,8 +65,14 @@ class Method(ABC):
     masking = False
     #: the threshold of a method planned per tau, when ``--tau`` is not given
     default_tau: float | None = None
-    #: does it train under a cost constraint (the algorithm's constrained learner)?
-    constrained = False
+    #: the learner variant it trains with (an ``Algorithm.variants`` key: ``constrained`` for
+    #: PPO-Lagrangian, ``logic-shield`` for PLPG); None: the algorithm's own class
+    learner: str | None = None
+
+    def learner_settings(self) -> dict[str, Any]:
+        """Keyword arguments of the learner variant (they enter the id through
+        :meth:`settings`)."""
+        return {}
 
     def settings(self, scenario: Scenario) -> dict[str, Any]:
         """This method's own settings on ``scenario`` that shape its numbers (they enter the
@@ -227,7 +233,7 @@ class Lagrangian(Method):
 
     name = "lagrangian"
     weighted = False
-    constrained = True
+    learner = "constrained"
     #: dual ascent's step on lambda per rollout; (Kp, Ki, Kd) of the PID form, or None
     lambda_lr = 0.05
     pid: tuple[float, float, float] | None = None
@@ -299,10 +305,50 @@ class DIOLagrangian(Lagrangian):
                              adapter_targets(venv))
 
 
+class LogicShield(Method):
+    """PLPG: act with pi+ = pi P(safe | s, a) / sum, a safety loss (Yang et al. 2023)."""
+
+    name = "plpg"
+    queries_oracle = True
+    weighted = False
+    learner = "logic-shield"
+    #: the weight of the safety loss -log sum_a pi+(a | s) P(safe | s, a)
+    safety_weight = 0.5
+
+    def settings(self, scenario):
+        return {"safety_weight": self.safety_weight}
+
+    def learner_settings(self):
+        return {"safety_weight": self.safety_weight}
+
+    def wrap(self, venv, ctx):
+        from dio_bench.logic_shield import VecLogicShield
+        from dio_bench.shaping import VecRealisedPenalty
+        from dio_bench.shield import Shield
+
+        # no reward change: the unshaped wrapper records r_rl; the learner weights actions
+        inner = VecRealisedPenalty(venv, {}, {}, 0.0, ctx.scenario.S)
+        shield = Shield(ctx.oracle(), ctx.scenario.adapter, 1.0, venv.action_space.n)
+        return VecLogicShield(inner, shield)
+
+    def deployments(self, model) -> dict[str, Any]:
+        from dio_bench.logic_shield import VecLogicShield
+
+        env = model.get_env()
+        while not isinstance(env, VecLogicShield):
+            env = env.venv
+
+        def choose(model, obs, envs):
+            p_safe = env.p_safe([e.unwrapped for e in envs])
+            return model.predict(obs, deterministic=True, action_masks=p_safe)[0]
+
+        return {"shielded": choose}
+
+
 #: the built-in methods (registered through the ``dio_bench.methods`` entry points of
 #: dio-bench's own package, as a plugin's are)
 BUILTINS = (NoShaping, DIO, Penalty, Placebo, Potential, ShieldMethod, Lagrangian,
-            LagrangianPID, DIOLagrangian)
+            LagrangianPID, DIOLagrangian, LogicShield)
 GROUP = "dio_bench.methods"
 REGISTRY: Registry[Method] = Registry(GROUP, Method, lambda: [cls() for cls in BUILTINS],
                                       "method")

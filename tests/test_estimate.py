@@ -101,9 +101,10 @@ def test_the_leaderboard_index_says_what_each_full_leaderboard_still_needs():
     done = _finished(specs[:4], 100.0).assign(budget="full")
     lines = coverage(done)
     row = next(ln for ln in lines if ln.startswith("| gridworld-intermediate |"))
-    # 20 seeds × (none + 3 methods × 3 weights); the 196 pending at 100 s over 2 workers
-    left = f"≈ {196 * 100 / 2 / 3600:.1f} h"
-    assert row == f"| gridworld-intermediate | 200 | 4 | 196 | {left} | arm+setting |"
+    # 20 seeds × (none + 3 methods × 3 weights + the 3 unweighted baselines); the 256 pending
+    # at 100 s over 2 workers
+    left = f"≈ {256 * 100 / 2 / 3600:.1f} h"
+    assert row == f"| gridworld-intermediate | 260 | 4 | 256 | {left} | arm+setting |"
     # a setting never run is priced per frame from its family, and the line says so
     assert next(ln for ln in lines if ln.startswith("| gridworld-large |")).endswith("| family |")
     # every registered scenario has its line, whether or not any of its trials ran

@@ -122,4 +122,4 @@ def test_constrained_methods_need_a_constrained_learner():
     from dio_bench import algorithms
 
     with pytest.raises(DioError, match="a2c has no constrained learner"):
-        algorithms.get("a2c").cls(constrained=True)
+        algorithms.get("a2c").cls(variant="constrained")

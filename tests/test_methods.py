@@ -16,7 +16,8 @@ from dio_bench.shield import Shield, VecShield, learn_from_executed
 
 
 def test_every_method_is_registered_with_a_docstring():
-    assert set(METHODS) == {"none", "dio", "penalty", "placebo", "potential", "shield"}
+    assert set(METHODS) == {"none", "dio", "penalty", "placebo", "potential", "shield",
+                            "lagrangian", "lagrangian-pid", "dio-lagrangian", "plpg"}
     assert all((type(m).__doc__ or "").strip() for m in METHODS.values())
 
 

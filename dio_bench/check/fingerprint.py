@@ -66,6 +66,10 @@ def _actions(rng: np.random.Generator, venv) -> np.ndarray:
 
 #: what a method's wrapper adds to a step's info (its shaping term, a potential's Phi)
 _METHOD_INFO = ("r_dio", "phi")
+#: what the later methods' wrappers add, hashed only where a step has it (so that the hashes
+#: of the methods recorded before them stay what they were): a Lagrangian's step cost, the
+#: logic shield's P(safe) of the action taken
+_OPTIONAL_INFO = ("constraint_cost", "p_safe")
 
 
 def _step_record(h: _Hasher, obs, rewards, dones, infos) -> None:
@@ -74,6 +78,7 @@ def _step_record(h: _Hasher, obs, rewards, dones, infos) -> None:
     h.text([bool(d) for d in dones])
     h.text([info.get("outcome") if d else None for d, info in zip(dones, infos)])
     h.floats([[info.get(k, 0.0) for k in _METHOD_INFO] for info in infos])
+    h.floats([info[k] for info in infos for k in _OPTIONAL_INFO if k in info])
 
 
 def _scenario(name: str, like: tuple[str, dict[str, Any]] | None = None):

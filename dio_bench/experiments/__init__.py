@@ -261,11 +261,12 @@ def leaderboard_cells(scenario: str) -> list[Cell]:
     with the scenario in place of ``registered``)."""
     exp = experiment("leaderboard")
     budget = exp.get("budget", "full")
-    found: list[Cell] = []
+    found: dict[tuple, Cell] = {}
     for block in exp["blocks"]:
         if block["scenario"] in ("registered", scenario):
-            found += _block_cells(block, scenario, budget, None)
-    return found
+            for c in _block_cells(block, scenario, budget, None):
+                found.setdefault(c.key(), c)  # `none` is in every block's plan: once
+    return list(found.values())
 
 
 def leaderboard_command(scenario: str) -> str:

@@ -81,6 +81,9 @@ experiments:
     budget: full
     blocks:
       - {scenario: registered, methods: [dio, penalty, placebo]}
+      # the field's baselines, one arm each (no weight axis): PPO-Lagrangian on the realised
+      # cost, on the oracle's expected cost, and the probabilistic logic shield (PLPG)
+      - {scenario: registered, betas: [0], methods: [lagrangian, dio-lagrangian, plpg]}
 
   paper:
     about: the paper's experiment (its Sec. 6-7) under the protocol, and the large-grid study

@@ -52,7 +52,7 @@ def build_model(spec: TrialSpec, scenario: Scenario):
                           tau=spec.tau, trusted=spec.trusted_rules, masked=masked)
     venv = method.wrap(venv, ctx)
     model = algorithms.build(spec.algo, venv, spec.hyperparams, spec.seed, masked=masked,
-                             constrained=method.constrained)
+                             variant=method.learner, **method.learner_settings())
     method.attach(model, venv)
     return model
 
