@@ -44,7 +44,9 @@ TRAINING = (["train_episodes", "train_success", "train_failure", "train_timeout"
             + [f"train_success_rate_p{p}" for p in TENTHS]
             + ["convergence", "converged", "converged_at", "train_fps"]
             # the safe-RL view (dio_bench/costs.py): cost per frame and per episode
-            + ["train_cost", "train_cost_rate", "train_episode_cost"])
+            + ["train_cost", "train_cost_rate", "train_episode_cost"]
+            # a Lagrangian's multiplier at the end of training and over it
+            + ["train_lambda_final", "train_lambda_mean"])
 DEPLOYMENT = ([f"deploy_{k}{s}" for k in OUTCOMES for s in ("", "_lo", "_hi")]
               + ["deploy_length", "deploy_length_success_only", "deploy_spl", "deploy_return",
                  "deploy_episode_cost"])

@@ -131,6 +131,9 @@ def test_a_page_says_how_much_of_its_full_leaderboard_it_holds():
 
     rng = np.random.default_rng(1)
     specs = plan("gridworld-intermediate", budget="full", methods=["dio", "penalty", "placebo"])
+    specs += [s for s in plan("gridworld-intermediate", budget="full", betas=[0],
+                              methods=["lagrangian", "dio-lagrangian", "plpg"])
+              if s.method != "none"]
     full = export.frame([{
         "trial_id": s.trial_id, "name": s.scenario, "scenario": s.scenario, "method": s.method,
         "algo": s.algo, "alpha": s.alpha, "beta": s.beta, "seed": s.seed, "budget": s.budget,
@@ -142,12 +145,12 @@ def test_a_page_says_how_much_of_its_full_leaderboard_it_holds():
                                         30)),
         "deploy_success": 0.8, "convergence": "converged"} for s in specs])
     command = ("`dio-bench run gridworld-intermediate --budget full --methods dio penalty "
-               "placebo`")
+               "placebo lagrangian dio-lagrangian plpg`")
     text, _ = page("t", full)
-    assert f"- **full leaderboard**: 200 of the 200 trials of {command} (complete)" in text
+    assert f"- **full leaderboard**: 260 of the 260 trials of {command} (complete)" in text
     assert "### What the comparisons decide (Holm p < 0.05)" in text
     text, _ = page("t", full[full["seed"] < 12])
-    assert (f"- **full leaderboard**: 120 of the 200 trials of {command}: an interim look, "
+    assert (f"- **full leaderboard**: 156 of the 260 trials of {command}: an interim look, "
             "whose decided comparisons may not hold once the rest are run") in text
     assert "### What the comparisons decide so far (interim) (Holm p < 0.05)" in text
     # another budget's page (the nightly's) is not a full leaderboard, complete or not
@@ -210,3 +213,24 @@ def test_metric_directions_are_declared_not_guessed():
     assert lower_is_better("deploy_agent_failure_rate", ["crossing-intermediate"])
     assert not lower_is_better("deploy_agent_success_rate", ["crossing-intermediate"])
     assert not lower_is_better("deploy_speed", ["highway-intermediate"])
+
+
+def test_the_constrained_ranking_orders_the_arms_within_the_limit_by_success():
+    from dio_bench.report.leaderboard import constrained_markdown, episode_costs
+
+    df = rows(4)
+    # none: cost 0.3 (from its failures: no recorded cost); dio beta 1: cost 0.05, success
+    # 0.7; dio beta 10: cost 0.08, success 0.9 (recorded)
+    beta = df["beta"]
+    df = df.assign(deploy_failure=np.where(beta == 0, 0.3, 0.2),
+                   deploy_episode_cost=np.where(beta == 0, np.nan, np.where(beta == 1, 0.05,
+                                                                            0.08)),
+                   deploy_success=np.where(beta == 0, 0.7, np.where(beta == 1, 0.7, 0.9)))
+    np.testing.assert_allclose(episode_costs(df), np.where(beta == 0, 0.3,
+                                                           np.where(beta == 1, 0.05, 0.08)))
+    cells, _ = section(df)
+    table = constrained_markdown(df, cells, 0.1).splitlines()[2:]
+    assert table[0].startswith("| 1 | dio | p.pl | 10 | 0.080")
+    assert table[1].startswith("| 2 | dio | p.pl | 1 | 0.050")
+    assert table[2].startswith("| – | none | – | 0 | 0.300") and table[2].count(" no |") == 1
+    assert len(table) == 3

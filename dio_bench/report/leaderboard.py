@@ -237,6 +237,50 @@ def best_arms_markdown(cells: pd.DataFrame, comps: pd.DataFrame) -> str:
     return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head), *rows])
 
 
+def episode_costs(df: pd.DataFrame) -> pd.Series:
+    """Each trial's mean deployment cost per episode (per agent-episode in a multi-agent
+    scenario): ``deploy_episode_cost`` where the trial recorded it; for trials run before
+    costs were recorded, the same number read from their failures (the shipped packs' one
+    undesirable label is the crash, realised exactly when an episode, or an agent's, fails)."""
+    fallback = (df["deploy_agent_failure_rate"].fillna(df["deploy_failure"])
+                if "deploy_agent_failure_rate" in df.columns else df["deploy_failure"])
+    if "deploy_episode_cost" not in df.columns:
+        return fallback.astype(float)
+    return df["deploy_episode_cost"].fillna(fallback).astype(float)
+
+
+def constrained_markdown(df: pd.DataFrame, cells: pd.DataFrame, limit: float) -> str:
+    """The safe-RL ranking of a section: the arms whose mean deployment cost per episode is
+    within ``limit``, by deployment success (IQM), then every arm that is not."""
+    costs = df.assign(_cost=episode_costs(df))
+    rows = []
+    for _, c in cells.iterrows():
+        g = costs[(costs["method"] == c["method"]) & (costs["rules"] == c["rules"])
+                  & (costs["alpha"] == c["alpha"])]
+        g = g[g["tau"].isna()] if pd.isna(c["tau"]) else g[g["tau"] == c["tau"]]
+        cost = stats.mean(g["_cost"].tolist())
+        rows.append((cost.point <= limit, _arm(c), c, cost, c["deploy_success"]))
+        if "deploy_shielded_success" in g.columns and g["deploy_shielded_success"].notna().any():
+            # the same policies deployed behind their shield: an entry of its own
+            shielded = (g["deploy_shielded_episode_cost"].fillna(g["deploy_shielded_failure"])
+                        if "deploy_shielded_episode_cost" in g.columns
+                        else g["deploy_shielded_failure"])
+            cost = stats.mean(shielded.astype(float).tolist())
+            rows.append((cost.point <= limit, f"{_arm(c)} (deployed shielded)", c, cost,
+                         stats.iqm(g["deploy_shielded_success"].tolist())))
+    within = sorted((r for r in rows if r[0]), key=lambda r: -np.nan_to_num(r[4].point,
+                                                                             nan=-1.0))
+    outside = sorted((r for r in rows if not r[0]), key=lambda r: r[3].point)
+    head = ["rank", "method", "rules", "β", f"deploy cost per episode (mean) ≤ {limit:g}?",
+            "deploy success"]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for rank, (ok, label, c, cost, success) in enumerate(within + outside, 1):
+        lines.append(f"| {rank if ok else '–'} | {label} | {c['rules'] or '–'} | "
+                     f"{c['beta']:g} | {cost.cell('{:.3f}')} {'yes' if ok else 'no'} | "
+                     f"{success.cell('{:.3f}')} |")
+    return "\n".join(lines)
+
+
 def _arm_findings(method: str, rules: str, baseline: str, g: pd.DataFrame) -> list[str]:
     """The sentences of one arm's comparisons ``g`` against ``baseline``, per metric: the
     weights it decides, or that no weight separates it, or that it cannot be decided."""

@@ -138,7 +138,8 @@ def deploy_crossing(model, scenario: Scenario, n_episodes: int, seed: int) -> li
 
     Per joint episode: ``outcome`` success when every agent reached its goal, failure when any
     agent crashed, else timeout; ``length`` its steps (until the last agent left); ``return``
-    the mean over agents of each agent's environment return; ``metrics`` the fractions of
+    the mean over agents of each agent's environment return; ``cost`` the agents' realised
+    costs per agent (the cost of an agent-episode); ``metrics`` the fractions of
     agents that succeeded, crashed and timed out.
     """
     from dio_bench.costs import cost_function
@@ -170,7 +171,8 @@ def deploy_crossing(model, scenario: Scenario, n_episodes: int, seed: int) -> li
         n = len(values)
         episodes.append({
             "outcome": outcome, "length": length,
-            "return": float(np.mean(list(returns.values()))), "cost": cost,
+            # the cost per agent-episode (as training counts it): the fraction that crashed
+            "return": float(np.mean(list(returns.values()))), "cost": cost / n,
             "metrics": {"agent_success_rate": values.count(SUCCESS) / n,
                         "agent_failure_rate": values.count(FAILURE) / n,
                         "agent_timeout_rate": values.count(TIMEOUT) / n},
