@@ -96,8 +96,24 @@ def _timed_learn(spec, scenario: Scenario) -> tuple[float, Any]:
     return model.num_timesteps / (time.perf_counter() - t0), model
 
 
+#: frames per training measurement at most, and by default as many smoke budgets' frames:
+#: a family's bench takes minutes whatever its speed (highway steps ~50 times/s, gridworld
+#: thousands)
+BENCH_FRAMES = 32_768
+SMOKES_PER_MEASUREMENT = 4
+
+
+def default_frames(name: str) -> int:
+    """Frames per training measurement of ``name`` when ``--frames`` is not given."""
+    from dio_bench.experiments import budgets
+
+    smoke = budgets(get(name)).get("smoke")
+    return min(BENCH_FRAMES, SMOKES_PER_MEASUREMENT * smoke.frames) if smoke else BENCH_FRAMES
+
+
 def layer_figures(name: str, frames: int = 32_768, seed: int = 0,
-                  hyperparams: dict[str, Any] | None = None) -> dict[str, float]:
+                  hyperparams: dict[str, Any] | None = None,
+                  say=lambda line: None) -> dict[str, float]:
     """Frames/s of each layer of training, measured one after the other in this process:
     the environment alone (random actions, the scenario's vectorisation), the rollout alone
     (policy inference and the rollout buffer, no updates), and full training at alpha = 0 and
@@ -124,6 +140,7 @@ def layer_figures(name: str, frames: int = 32_768, seed: int = 0,
         venv.step(rng.integers(venv.action_space.n, size=venv.num_envs))
     env_fps = steps * venv.num_envs / (time.perf_counter() - t0)
     venv.close()
+    say(f"env: {env_fps:,.0f} frames/s")
 
     model = build_model(spec0, scenario)
     rollout_fps = float("nan")
@@ -135,8 +152,10 @@ def layer_figures(name: str, frames: int = 32_768, seed: int = 0,
             model.collect_rollouts(model.env, callback, model.rollout_buffer, model.n_steps)
             done += model.n_steps * model.env.num_envs
         rollout_fps = done / (time.perf_counter() - t0)
+    say(f"rollout: {rollout_fps:,.0f} frames/s")
 
     fps0, _ = _timed_learn(spec0, scenario)
+    say(f"train α=0: {fps0:,.0f} frames/s")
     fps_top, model = _timed_learn(spec_top, scenario)
     stats = model.get_env().oracle.stats() if hasattr(model.get_env(), "oracle") else {}
     return {"env": env_fps, "rollout": rollout_fps, "train α=0": fps0,
@@ -144,9 +163,13 @@ def layer_figures(name: str, frames: int = 32_768, seed: int = 0,
             stats.get("memo_hits", 0) / max(stats.get("states", 0), 1)}
 
 
-def bench_training(name: str, frames: int = 32_768) -> str:
-    """One line per layer (``env: N frames/s`` ...) and the ratios between them."""
-    f = layer_figures(name, frames)
+def bench_training(name: str, frames: int | None = None, progress=None) -> str:
+    """One line per layer (``env: N frames/s`` ...) and the ratios between them;
+    ``progress(line)`` hears each layer as it is measured (the command prints it)."""
+    frames = frames or default_frames(name)
+    if progress:
+        progress(f"{name}: 4 measurements of {frames:,} frames each, one process")
+    f = layer_figures(name, frames, say=progress or (lambda line: None))
     names = [k for k in f if k != "oracle memo hit rate"]
     lines = [f"{k}: {f[k]:,.0f} frames/s" for k in names]
     env, roll, t0, top = (f[k] for k in names)

@@ -230,8 +230,9 @@ def _parser() -> argparse.ArgumentParser:
 
     b = sub.add_parser("bench", help="oracle engine speed, or training frames/s at alpha 0 vs 1")
     b.add_argument("--training", metavar="SCENARIO", default=None)
-    b.add_argument("--frames", type=_count(MOST_FRAMES), default=32_768,
-                   help="frames per training measurement")
+    b.add_argument("--frames", type=_count(MOST_FRAMES), default=None,
+                   help="frames per training measurement (default: 4 smoke budgets' frames, "
+                   "at most 32,768)")
     b.add_argument("--states", type=_count(MOST_EPISODES), default=4096,
                    help="states per engine measurement")
     return p
@@ -444,7 +445,9 @@ def cmd_bench(args) -> int:
     from dio_bench.bench import bench_engines, bench_training
 
     if args.training:
-        print(bench_training(args.training, args.frames))
+        print(bench_training(args.training, args.frames,
+                             progress=lambda line: print(f"... {line}", file=sys.stderr,
+                                                         flush=True)))
     else:
         print(bench_engines(args.states))
     return 0
