@@ -601,8 +601,8 @@ def cmd_replay(args) -> int:
 
 
 COMMANDS = {"list": cmd_list, "run": cmd_run, "export": cmd_export,
-            "leaderboard": cmd_leaderboard, "bench": cmd_bench,
-            "check": cmd_check, "nightly": cmd_nightly, "paper": cmd_paper, "new": cmd_new, "replay": cmd_replay,
+            "leaderboard": cmd_leaderboard, "bench": cmd_bench, "check": cmd_check,
+            "nightly": cmd_nightly, "paper": cmd_paper, "new": cmd_new, "replay": cmd_replay,
             "submit": cmd_submit, "verify": cmd_verify}
 
 

@@ -83,3 +83,28 @@ def test_ci_installs_the_library_versions_the_committed_trials_ran_with():
     assert used.pop("torch") == {"2.13.0"}  # installed before the project, not by constraint
     assert {lib: sorted(v) for lib, v in used.items()} == {
         lib: [version] for lib, version in pinned.items()}
+
+
+def test_every_committed_figure_fits_and_every_page_has_its_safety_chart():
+    """No committed PNG is wider than the figures' limit (readable at 1,200 px), and every
+    full-budget page has its safety-optimality chart beside it."""
+    from PIL import Image
+
+    from dio_bench.report.figures import MAX_WIDTH_PX
+
+    pngs = sorted([*ROOT.glob("leaderboards/**/*.png"), *ROOT.glob("paper/figures/*.png")])
+    assert len(pngs) > 30
+    wide = [f"{p.relative_to(ROOT)}: {Image.open(p).size[0]} px" for p in pngs
+            if Image.open(p).size[0] > MAX_WIDTH_PX]
+    assert not wide, wide
+    pages = [p for p in committed_pages() if p.endswith(".full.md")]
+    missing = [p for p in pages
+               if not (ROOT / "leaderboards" / p.replace(".md", ".safety.png")).exists()]
+    assert pages and not missing, missing
+
+
+def test_a_bench_of_any_family_measures_a_few_smoke_budgets():
+    from dio_bench.bench import BENCH_FRAMES, default_frames
+
+    assert default_frames("highway-intermediate") == 4 * 1024
+    assert default_frames("gridworld-intermediate") == BENCH_FRAMES

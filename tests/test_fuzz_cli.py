@@ -14,13 +14,15 @@ from dio_bench.cli import main
 FLAGS = ["--alphas", "--betas", "--methods", "--algo", "--tau", "--hyperparams", "--seeds",
          "--budget", "--frames", "--deploy-episodes", "--densities", "--rules", "--engine",
          "--workers", "--executor", "--results", "--export", "--from", "--out", "--training",
-         "--states", "--no-figures", "--no-progress", "--trust-rules", "--bogus"]
+         "--states", "--no-figures", "--no-progress", "--trust-rules", "--trials", "--seed",
+         "--kind", "--dir", "--bogus"]
 VALUES = ["0", "1", "-1", "64", "0.5", "nan", "inf", "x", "paper", "dio", "penalty", "placebo",
           "potential", "shield", "none", "ppo", "a2c", "dqn", "sac", "smoke", "full", "huge",
           "learning_rate=0.001", "n_steps=0", "batch_size=x", "=", "gridworld", "highway-dense",
           "crossing-minimal", "1.5", "local", "ray", "compiled", "reference", "/nonexistent/x",
           "", " ", "é", "--", "-"]
-COMMANDS = ["run", "list", "export", "leaderboard", "bench", "frobnicate"]
+COMMANDS = ["run", "list", "export", "leaderboard", "bench", "submit", "verify", "new",
+            "frobnicate"]
 SCENARIOS = ["gridworld-intermediate", "gridworld", "highway-sparse", "nope", "crossing"]
 
 
