@@ -76,21 +76,50 @@ def test_signed_rank_test():
     assert np.isnan(signed_rank_p([1.0], [2.0]))
 
 
-# scipy's own test at 13 tied pairs takes seconds (one statistic per sign flip): one draw there
-@pytest.mark.parametrize(("n", "draws"), [(2, 5), (5, 5), (9, 5), (13, 1), (14, 5), (20, 5)])
-def test_signed_rank_p_with_ties_and_zeros_is_scipys(n, draws):
-    """The vectorised permutation test gives scipy.stats.wilcoxon's own p: counts (crashes,
-    successes) tie and zero often at few seeds."""
+def _exact_permutation_p(d) -> float:
+    """scipy's permutation test over every one of the 2^n sign flips of the differences, on
+    the zsplit signed-rank statistic: the reference the exact test must equal."""
     from scipy import stats
 
+    def r_plus(x, axis=-1):
+        r = stats.rankdata(np.abs(x), axis=axis)
+        return np.sum((x > 0) * r, axis=axis) + np.sum((x == 0) * r, axis=axis) / 2
+
+    return float(stats.permutation_test((np.asarray(d, dtype=float),), r_plus,
+                                        permutation_type="samples", vectorized=True,
+                                        n_resamples=np.inf, batch=2**15,
+                                        alternative="two-sided").pvalue)
+
+
+@pytest.mark.parametrize(("n", "draws"), [(2, 5), (5, 5), (9, 5), (13, 3), (14, 3), (20, 2)])
+def test_signed_rank_p_with_ties_and_zeros_is_the_exact_permutation_test(n, draws):
+    """Counts (crashes, successes) tie and zero often at few seeds: the p is the exact one
+    up to 20 pairs and beyond (scipy's own wilcoxon turns to the normal approximation above
+    13 tied pairs, which moved shown p by up to 0.04)."""
     rng = np.random.default_rng(n)
     for _ in range(draws):
         a, b = rng.integers(0, 4, size=(2, n)).astype(float)  # ties and zeros, most draws
         d = a - b
         if np.all(d == 0):
             continue
-        expected = stats.wilcoxon(d, zero_method="zsplit", alternative="two-sided").pvalue
-        assert signed_rank_p(a, b) == pytest.approx(expected, rel=1e-12, abs=0), (a, b)
+        assert signed_rank_p(a, b) == pytest.approx(_exact_permutation_p(d), rel=1e-9), (a, b)
+
+
+@pytest.mark.parametrize("n", [5, 9, 14, 20])
+def test_without_ties_it_is_scipys_exact_test(n):
+    from scipy import stats
+
+    d = np.random.default_rng(n).normal(size=n)
+    expected = stats.wilcoxon(d, method="exact").pvalue
+    assert signed_rank_p(d, np.zeros(n)) == pytest.approx(expected, rel=1e-9)
+
+
+def test_float_sums_that_are_one_value_tie():
+    # 0.3 and 0.1 + 0.2 differ in the last bit: without rounding they would not tie
+    a = np.array([0.1 + 0.2, 0.3, 0.5, -0.2, 0.7, 0.9])
+    tied = np.array([0.3, 0.3, 0.5, -0.2, 0.7, 0.9])
+    assert signed_rank_p(a, np.zeros(6)) == signed_rank_p(tied, np.zeros(6))
+    assert signed_rank_p(a, np.zeros(6)) == pytest.approx(_exact_permutation_p(tied), rel=1e-9)
 
 
 @pytest.mark.parametrize("n", [3, 5, 6, 10])
@@ -126,3 +155,4 @@ def test_exact_mcnemar_counts_the_discordant_pairs_only():
     assert exact_mcnemar(learns, learns) == (0, 0, 1.0)
     # d discordant pairs of one side give the smallest p there is, 2 / 2^d
     assert exact_mcnemar(np.ones(5, bool), np.zeros(5, bool))[2] == pytest.approx(2 / 2**5)
+

@@ -92,8 +92,10 @@ def lower_is_better(column: str, scenarios: Sequence[str] = ()) -> bool:
 def extra_metrics(df: pd.DataFrame) -> list[Metric]:
     """Metrics only some scenarios or methods have (speed, the shield's interventions and its
     shielded deployment), shown where present."""
+    # (a deployment's cost per episode is the constrained ranking's, not another column)
     cols = sorted(c for c in df.columns if c.startswith(EXTRA_PREFIX) and c not in _KNOWN
-                  and not c.endswith(("_lo", "_hi", "_episodes")) and df[c].notna().any())
+                  and not c.endswith(("_lo", "_hi", "_episodes", "_episode_cost"))
+                  and df[c].notna().any())
     scenarios = sorted(set(df["scenario"].astype(str))) if "scenario" in df else []
     out = [Metric(c, c[len(EXTRA_PREFIX):].replace("_", " "), "{:.3f}",
                   lower_is_better(c, scenarios)) for c in cols]

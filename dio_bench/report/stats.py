@@ -149,31 +149,50 @@ def probability_of_improvement(a: np.ndarray, b: np.ndarray,
     return Estimate(point, lo, hi, int(n))
 
 
-#: up to this many pairs with ties or zeros, scipy's signed-rank test is the exact permutation
-#: test over all 2^n sign flips (2^13 < its 9,999 resamples); beyond, the normal approximation
-EXACT_WITH_TIES = 13
+#: |differences| equal to this many significant digits are one value (a float sum such as
+#: 0.1 + 0.2 and 0.3 tie): ranks and ties are taken on them
+TIE_DIGITS = 12
+#: up to this many pairs the signed-rank p is exact, ties and zeros included (the null
+#: distribution by dynamic programming over the ranks); beyond, the normal approximation
+EXACT_UP_TO = 50
 
 
-def _zsplit_rank_sum(d: np.ndarray, axis: int = -1) -> np.ndarray:
-    """R+ of the signed-rank test with zeros' ranks split half to each side (scipy's
-    ``zero_method="zsplit"``), for a whole batch of sign flips at once."""
-    r = stats.rankdata(np.abs(d), axis=axis)
-    return np.sum((d > 0) * r, axis=axis) + np.sum((d == 0) * r, axis=axis) / 2
+def _rounded(d: np.ndarray) -> np.ndarray:
+    return np.array([float(f"{v:.{TIE_DIGITS}g}") for v in d], dtype=float)
+
+
+def exact_signed_rank_p(d: np.ndarray) -> float:
+    """The exact two-sided p of the Wilcoxon signed-rank test of the differences ``d``, with
+    tied |d| given their mean rank and zeros' ranks split half to each side (scipy's
+    ``zero_method="zsplit"``): the probability, over the 2^m equally likely signs of the m
+    non-zero differences, of a rank sum at least as far from its mean as the observed one.
+    The zeros' half ranks are the same under every sign flip, so they shift nothing."""
+    d = _rounded(np.asarray(d, dtype=float))
+    ranks = stats.rankdata(np.abs(d))
+    weights = np.rint(2 * ranks[d != 0]).astype(int)  # half ranks -> whole numbers
+    if weights.size == 0:
+        return 1.0
+    observed = int(weights[d[d != 0] > 0].sum())
+    counts = np.zeros(int(weights.sum()) + 1)
+    counts[0] = 1.0
+    for w in weights:  # the distribution of the sum of a random subset of the weights
+        counts[w:] += counts[:-w].copy()
+    total = counts.sum()
+    upper, lower = counts[observed:].sum() / total, counts[:observed + 1].sum() / total
+    return float(min(1.0, 2 * min(upper, lower)))
 
 
 def signed_rank_p(a: np.ndarray, b: np.ndarray) -> float:
-    """Two-sided p-value of the Wilcoxon signed-rank test on the pairs (1 when all tie)."""
-    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    """Two-sided p-value of the Wilcoxon signed-rank test on the pairs (1 when all tie):
+    exact up to :data:`EXACT_UP_TO` pairs (:func:`exact_signed_rank_p`), else scipy's normal
+    approximation with the same treatment of ties and zeros."""
+    d = _rounded(np.asarray(a, dtype=float) - np.asarray(b, dtype=float))
     if d.size < 2:
         return np.nan
     if np.all(d == 0):
         return 1.0
-    tied = np.unique(np.abs(d)).size < d.size or bool(np.any(d == 0))
-    if tied and d.size <= EXACT_WITH_TIES:
-        # the test scipy.stats.wilcoxon runs here, with the statistic vectorised: scipy's own
-        # call computes it once per sign flip (0.4 s a test, a third of a page's regeneration)
-        return float(stats.permutation_test((d,), _zsplit_rank_sum, permutation_type="samples",
-                                            vectorized=True, alternative="two-sided").pvalue)
+    if d.size <= EXACT_UP_TO:
+        return exact_signed_rank_p(d)
     return float(stats.wilcoxon(d, zero_method="zsplit", alternative="two-sided").pvalue)
 
 
