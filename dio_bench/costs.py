@@ -8,7 +8,8 @@ agent's episode ends in ``failure``: a cost of 1 on that step, so an episode's c
 it failed, else 0 (per agent in the multi-agent crossing).
 
 - :class:`CostInfo` (gymnasium) and :class:`VecCostInfo` (SB3) put it in every step's
-  ``info["cost"]``; :meth:`Scenario.env` and the harness's training VecEnvs apply them.
+  ``info["cost"]``; the harness applies them to every training VecEnv and deployment env, and
+  the scenarios' gymnasium ids to what they make (``Scenario.env`` stays the bare env).
 - :class:`SafetyGymnasiumStep` gives ``step -> (obs, reward, cost, terminated, truncated,
   info)``, Safety-Gymnasium's API, so safe-RL code written for it runs on any single-agent
   scenario unchanged.
@@ -99,7 +100,8 @@ def make(scenario: str, **overrides: Any) -> gym.Env:
     """The entry point of every scenario's gymnasium id (with ``info["cost"]``)."""
     from dio_bench.scenarios import get
 
-    return get(scenario).env(**overrides)
+    s = get(scenario)
+    return CostInfo(s.env(**overrides), cost_function(s))
 
 
 def register_ids(scenarios) -> None:

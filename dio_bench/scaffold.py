@@ -255,8 +255,10 @@ register(Scenario(
     # `--densities` sweeps the wind (the pack is exact at 0.2 only)
     density_param="wind",
     density_range=(0.0, 1.0),
-    # the penalty arm: a fall is the episode's failure
+    # the penalty arm: a fall is the episode's failure (and a step's cost, info["cost"])
     realised={"fall": outcome_is(FAILURE)},
+    # the constrained learners' limit on the mean cost per episode (lagrangian, ...)
+    cost_limit=0.1,
     optimal_length=lambda p: p["length"] - 1,
     # PPO defaults for this family (dio-bench's hyperparameter table has no entry for it):
     # 4 envs x 128 steps = 512 frames per update

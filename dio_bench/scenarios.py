@@ -126,11 +126,9 @@ class Scenario:
         return self.params.get(self.density_param)
 
     def env(self, **overrides: Any) -> gym.Env:
-        """A fresh environment with this scenario's parameters; every step's
-        ``info["cost"]`` is its realised undesirable labels (:mod:`dio_bench.costs`)."""
-        from dio_bench.costs import CostInfo, cost_function
-
-        return CostInfo(self.make_env(**{**self.params, **overrides}), cost_function(self))
+        """A fresh environment with this scenario's parameters (the harness, and the
+        scenario's gymnasium id, add ``info["cost"]``: :mod:`dio_bench.costs`)."""
+        return self.make_env(**{**self.params, **overrides})
 
     def with_params(self, **params: Any) -> "Scenario":
         """The same scenario at other parameters (e.g. another density)."""

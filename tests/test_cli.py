@@ -114,7 +114,9 @@ def test_an_experiment_runs_by_name_with_its_own_grid(tmp_path, capsys):
     out = capsys.readouterr().out
     # every registered scenario's full leaderboard, one seed of each arm
     assert "gridworld-intermediate" in out and "crossing-dense" in out and "highway-sparse" in out
-    assert "total: 105 trials, 0 done, 105 pending" in out
+    # (none + 3 methods at the budget's 3 weights + the 3 unweighted baselines) x 12 scenarios
+    # ... less the weights a scenario's budget lacks
+    assert "total: 141 trials, 0 done, 141 pending" in out
     err = one_line_error(run_cli(*args, "--methods", "dio"))
     assert "--methods does not apply to an experiment" in err
     assert "unknown budget 'huge' for the 'leaderboard' experiment" in one_line_error(

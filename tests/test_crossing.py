@@ -685,7 +685,7 @@ def test_deploy_joint_episodes():
     assert eps == deploy_crossing(YieldingPolicy(), s, 30, seed=2)
     assert len(eps) == 30
     for ep in eps:
-        assert set(ep) == {"outcome", "length", "return", "metrics"}
+        assert set(ep) == {"outcome", "length", "return", "cost", "metrics"}
         m = ep["metrics"]
         assert m["agent_success_rate"] + m["agent_failure_rate"] + m["agent_timeout_rate"] == pytest.approx(1.0)
         assert (ep["outcome"] == SUCCESS) == (m["agent_success_rate"] == 1.0)

@@ -15,6 +15,7 @@ from dio_bench.logic_shield import PPOLogicShield, shielded_probabilities
 from dio_bench.methods import Context
 from dio_bench.oracle import Oracle
 from dio_bench.scenarios import get
+from dio_bench.shaping import adapter_targets
 
 
 @pytest.fixture(scope="module")
@@ -51,7 +52,7 @@ def test_p_safe_is_one_minus_the_undesirable_probability_per_action():
     rng = np.random.default_rng(1)
     checked = 0
     while checked < 300:
-        envs = [e.unwrapped for e in venv.venv.venv.envs]
+        envs = adapter_targets(venv)
         batch = venv.p_safe()
         one_by_one = np.array([[1 - sum(oracle.query(scenario.adapter(e, a))[label]
                                         for label in bad) for a in range(n)] for e in envs])

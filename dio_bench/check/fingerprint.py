@@ -168,8 +168,11 @@ def applicable_methods(name: str) -> list[str]:
     # (older versions of dio-bench have a METHODS mapping, newer ones a registry)
     for m in (methods.registry() if hasattr(methods, "registry") else methods.METHODS):
         try:
-            methods.get(m).rules(scenario, None)
-        except Exception:  # e.g. no placebo pack: the method cannot run here
+            method = methods.get(m)
+            method.rules(scenario, None)
+            if hasattr(method, "settings"):  # (older versions of dio-bench have none)
+                method.settings(scenario)
+        except Exception:  # e.g. no placebo pack, no cost limit: the method cannot run here
             continue
         out.append(m)
     return out

@@ -31,7 +31,10 @@ def deploy(model, scenario: Scenario, n_episodes: int, seed: int,
     if scenario.deploy is not None:
         return scenario.deploy(model, scenario, n_episodes, seed)
     seeds = episode_seeds(seed, n_episodes)
-    envs = [scenario.env() for _ in range(min(LOCKSTEP, n_episodes))]
+    from dio_bench.costs import CostInfo, cost_function
+
+    cost = cost_function(scenario)
+    envs = [CostInfo(scenario.env(), cost) for _ in range(min(LOCKSTEP, n_episodes))]
     episodes: list[dict[str, Any] | None] = [None] * n_episodes
     slots: list[dict[str, Any] | None] = [None] * len(envs)
     obs: list[Any] = [None] * len(envs)

@@ -27,16 +27,20 @@ from dio_bench.scenarios import Scenario, get
 
 def make_vec(scenario: Scenario, n_envs: int, seed: int):
     """``n_envs`` seeded copies of the scenario in one process (the adapter reads them), or
-    the scenario's own vectorisation (one agent per slot, for multi-agent scenarios)."""
+    the scenario's own vectorisation (one agent per slot, for multi-agent scenarios); every
+    step's infos carry ``info["cost"]``."""
+    from dio_bench.costs import VecCostInfo, cost_function
+
     if scenario.make_vec is not None:
-        from dio_bench.costs import VecCostInfo, cost_function
+        venv = scenario.make_vec(scenario, n_envs, seed)
+    else:
+        from stable_baselines3.common.env_util import make_vec_env
+        from stable_baselines3.common.vec_env import DummyVecEnv
 
-        return VecCostInfo(scenario.make_vec(scenario, n_envs, seed), cost_function(scenario))
-    from stable_baselines3.common.env_util import make_vec_env
-    from stable_baselines3.common.vec_env import DummyVecEnv
-
-    return make_vec_env(lambda: scenario.env(), n_envs=n_envs, seed=seed,
-                        vec_env_cls=DummyVecEnv)
+        venv = make_vec_env(lambda: scenario.env(), n_envs=n_envs, seed=seed,
+                            vec_env_cls=DummyVecEnv)
+    # every slot's info["cost"]: its realised undesirable labels (dio_bench/costs.py)
+    return VecCostInfo(venv, cost_function(scenario))
 
 
 def build_model(spec: TrialSpec, scenario: Scenario):
