@@ -307,6 +307,12 @@ def _arm_findings(method: str, rules: str, baseline: str, g: pd.DataFrame) -> li
             out.append(f"`{method}` ({rules}): {title} against {vs} cannot be decided "
                        f"({why}).")
             continue
+        # a method without a weight axis (a shield, a Lagrangian) has one arm: no "at β"
+        weighted = bool((rows["beta"] != 0).any())
+        if sig.empty and not weighted:
+            out.append(f"`{method}` ({rules}): {title} not separated from {vs} "
+                       f"({_holm(rows['p_holm'].iloc[0])}).")
+            continue
         if sig.empty:
             best = rows.loc[rows["p_holm"].fillna(1).idxmin()]
             betas = ", ".join(f"{b:g}" for b in few["beta"])
@@ -318,7 +324,8 @@ def _arm_findings(method: str, rules: str, baseline: str, g: pd.DataFrame) -> li
         for _, r in sig.iterrows():
             d: Estimate = r["diff"]
             improves = (d.point < 0) == bool(r["lower_is_better"])
-            out.append(f"`{method}` ({rules}) at β = {r['beta']:g}: {title} "
+            at = f" at β = {r['beta']:g}" if weighted else ""
+            out.append(f"`{method}` ({rules}){at}: {title} "
                        f"{better_word if improves else worse_word} than {vs} "
                        f"({d.cell(difference_fmt(metric))}, {_holm(r['p_holm'])}).")
     return out
