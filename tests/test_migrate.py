@@ -41,7 +41,10 @@ def committed():
     if not MAPPING.exists():
         pytest.skip("no migration record in this checkout")
     df = export.read(EXPORT)
-    # a few rows of each method and family
+    # the rows the migration carried over (later rows were born with identity records): a
+    # few of each method and family
+    migrated = set(pd.read_csv(MAPPING, dtype=str)["new_id"])
+    df = df[df["trial_id"].isin(migrated)]
     return df.groupby(["family", "method"]).head(2).reset_index(drop=True)
 
 
