@@ -205,8 +205,9 @@ def build(name: str, venv, hp: Mapping[str, Any], seed: int, masked: bool = Fals
     method's ``extra`` settings)."""
     kwargs = {k: v for k, v in hp.items() if k not in HARNESS_KEYS}
     try:
-        return get(name).cls(masked, variant)(hp.get("policy", "MlpPolicy"), venv, seed=seed,
-                                     device="cpu", verbose=0, **kwargs, **extra)
+        learner = get(name).cls(masked, variant)
+        return learner(hp.get("policy", "MlpPolicy"), venv, seed=seed, device="cpu", verbose=0,
+                       **kwargs, **extra)
     except (TypeError, ValueError, AssertionError) as err:
         # SB3 validates settings (e.g. batch_size against the rollout) with these
         raise DioError(f"{name} cannot be built with {dict(kwargs)}: {err}") from None

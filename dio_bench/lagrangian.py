@@ -167,15 +167,15 @@ class PPOLagrangian(PPO):
         if not complete:  # stopped at the budget: no update follows
             return complete
         costs = np.stack(constraint.steps[-n_rollout_steps:])
-        obs = rollout_buffer.observations
         steps, envs = costs.shape
-        values = self._cost_values(obs.reshape(steps * envs, *obs.shape[2:])).reshape(steps, envs)
+        obs = rollout_buffer.observations.reshape(steps * envs,
+                                                  *rollout_buffer.observations.shape[2:])
+        values = self._cost_values(obs).reshape(steps, envs)
         last = self._cost_values(self._last_obs)
         cost_adv = gae(costs, values, rollout_buffer.episode_starts, last,
                        self._last_episode_starts.astype(np.float64), self.gamma,
                        self.gae_lambda)
-        self._fit_cost_critic(obs.reshape(steps * envs, *obs.shape[2:]),
-                              (cost_adv + values).reshape(-1))
+        self._fit_cost_critic(obs, (cost_adv + values).reshape(-1))
         multiplier = constraint.multiplier
         if constraint.finished:
             multiplier.update(float(np.mean(constraint.finished)))

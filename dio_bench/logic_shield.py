@@ -29,10 +29,9 @@ from sb3_contrib import MaskablePPO
 from sb3_contrib.common.maskable.distributions import (MaskableCategorical,
                                                        MaskableCategoricalDistribution)
 from sb3_contrib.common.maskable.policies import MaskableActorCriticPolicy
-from stable_baselines3.common.vec_env import VecEnv, VecEnvWrapper
+from stable_baselines3.common.vec_env import VecEnv
 
-from dio_bench.shaping import adapter_targets
-from dio_bench.shield import MASK_METHOD, Shield
+from dio_bench.shield import Shield, VecRisk
 
 #: the log-weight of an action that is certainly unsafe (as sb3-contrib masks one)
 CERTAIN = -1e8
@@ -103,46 +102,25 @@ class PPOLogicShield(MaskablePPO):
         self.logger.record("dio/safety_loss", float(np.mean(losses)))
 
 
-class VecLogicShield(VecEnvWrapper):
+class VecLogicShield(VecRisk):
     """Hands P(safe | s, a) of every slot's current state to the learner (as its masks);
     ``info["p_safe"]`` is P(safe) of the action each slot took."""
 
     def __init__(self, venv: VecEnv, shield: Shield):
-        super().__init__(venv)
-        self.shield = shield
-        self._envs = adapter_targets(venv)
-        self._p_safe: np.ndarray | None = None
+        super().__init__(venv, shield, answers_masks=True)
+        self._taken = np.ones(venv.num_envs)
 
     def p_safe(self, envs=None) -> np.ndarray:
         """``[len(envs), actions]`` P(safe | s, a) of ``envs`` (default: this VecEnv's)."""
-        if envs is not None:
-            return np.clip(1.0 - self.shield.risk(envs), 0.0, 1.0)
-        if self._p_safe is None:
-            self._p_safe = np.clip(1.0 - self.shield.risk(self._envs), 0.0, 1.0)
-        return self._p_safe
+        risk = self.current_risk() if envs is None else self.shield.risk(envs)
+        return np.clip(1.0 - risk, 0.0, 1.0)
 
-    def has_attr(self, attr_name: str) -> bool:
-        return attr_name == MASK_METHOD or self.venv.has_attr(attr_name)
-
-    def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
-        if method_name == MASK_METHOD:
-            p = self.p_safe()
-            return list(p if indices is None else p[list(np.atleast_1d(indices))])
-        return self.venv.env_method(method_name, *args, indices=indices, **kwargs)
+    masks = p_safe
 
     def step_async(self, actions: np.ndarray) -> None:
         # P(safe) of the action taken, in the state it was taken in (a diagnostic in info)
         self._taken = self.p_safe()[np.arange(len(actions)), np.asarray(actions).reshape(-1)]
         self.venv.step_async(actions)
 
-    def step_wait(self):
-        obs, rewards, dones, infos = self.venv.step_wait()
-        for i, info in enumerate(infos):
-            info.setdefault("r_rl", float(rewards[i]))
-            info["p_safe"] = float(self._taken[i])
-        self._p_safe = None  # the states moved on
-        return obs, rewards, dones, infos
-
-    def reset(self):
-        self._p_safe = None
-        return self.venv.reset()
+    def note(self, i: int, info: dict[str, Any]) -> None:
+        info["p_safe"] = float(self._taken[i])

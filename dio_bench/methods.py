@@ -253,14 +253,15 @@ class Lagrangian(Method):
                 **({"pid": list(self.pid)} if self.pid else {})}
 
     def multiplier(self, scenario):
+        """A fresh lambda for a trial on ``scenario``, from the settings its id records."""
         from dio_bench.lagrangian import Multiplier
 
-        return Multiplier(float(scenario.cost_limit), lr=self.lambda_lr, pid=self.pid)
+        settings = self.settings(scenario)
+        return Multiplier(settings["cost_limit"], lr=settings["lambda_lr"], pid=self.pid)
 
     def wrap(self, venv, ctx):
         from dio_bench.lagrangian import VecConstraint
 
-        self.settings(ctx.scenario)
         return VecConstraint(venv, self.multiplier(ctx.scenario))
 
     def summary(self, model) -> dict[str, Any]:
@@ -294,15 +295,14 @@ class DIOLagrangian(Lagrangian):
         from dio_bench.lagrangian import VecConstraint
         from dio_bench.shaping import adapter_targets
 
-        self.settings(ctx.scenario)
+        multiplier = self.multiplier(ctx.scenario)
         oracle, adapter = ctx.oracle(), ctx.scenario.adapter
         bad = (oracle.indicators < 0).astype(float)
 
         def expected(envs, actions):
             return oracle.query_batch([adapter(e, a) for e, a in zip(envs, actions)]) @ bad
 
-        return VecConstraint(venv, self.multiplier(ctx.scenario), expected,
-                             adapter_targets(venv))
+        return VecConstraint(venv, multiplier, expected, adapter_targets(venv))
 
 
 class LogicShield(Method):
@@ -315,11 +315,11 @@ class LogicShield(Method):
     #: the weight of the safety loss -log sum_a pi+(a | s) P(safe | s, a)
     safety_weight = 0.5
 
-    def settings(self, scenario):
-        return {"safety_weight": self.safety_weight}
-
     def learner_settings(self):
         return {"safety_weight": self.safety_weight}
+
+    def settings(self, scenario):
+        return self.learner_settings()
 
     def wrap(self, venv, ctx):
         from dio_bench.logic_shield import VecLogicShield

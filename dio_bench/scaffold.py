@@ -30,6 +30,7 @@ from dio_bench.errors import DioError
 
 _NAME = re.compile(r"^[a-z][a-z0-9]*(?:-[a-z0-9]+)*$")
 
+#: the package's pyproject.toml, for every kind (:data:`PACKAGES` fills in what differs)
 PYPROJECT = '''\
 [build-system]
 requires = ["setuptools>=64"]
@@ -38,23 +39,47 @@ build-backend = "setuptools.build_meta"
 [project]
 name = "dio-bench-$name"
 version = "0.1.0"
-description = "dio-bench scenarios: $name (a windy bridge; scaffolded by dio-bench new)"
+description = "$description"
 requires-python = ">=3.10"
-dependencies = ["dio-bench", "gymnasium>=1.0", "numpy"]
+dependencies = [$dependencies]
 
-# dio-bench imports this module when it looks for scenarios: it registers them
-[project.entry-points."dio_bench.scenarios"]
-$name = "$pkg.scenarios"
+# $entry_comment
+[project.entry-points."dio_bench.$group"]
+$name = "$entry"
 
 [tool.setuptools.packages.find]
 where = ["src"]
 
 [tool.setuptools.package-data]
-$pkg = ["*.pl"]
+$pkg = ["$data"]
 
 [tool.pytest.ini_options]
 testpaths = ["tests"]
 '''
+
+#: per kind, what its pyproject.toml says: description, dependencies, the entry point (its
+#: group and what it names, with why) and the data files the package ships
+PACKAGES = {
+    "scenario": {
+        "description": "dio-bench scenarios: $name (a windy bridge; scaffolded by dio-bench new)",
+        "dependencies": '"dio-bench", "gymnasium>=1.0", "numpy"',
+        "entry_comment": "dio-bench imports this module when it looks for scenarios: it "
+                         "registers them",
+        "group": "scenarios", "entry": "$pkg.scenarios", "data": "*.pl"},
+    "method": {
+        "description": "A dio-bench method: $name (scaffolded by dio-bench new --kind method)",
+        "dependencies": '"dio-bench", "numpy"',
+        "entry_comment": "dio-bench finds the method through this entry point; its name is the "
+                         "method's name",
+        "group": "methods", "entry": "$pkg.method:$cls", "data": "*.yml"},
+    "algorithm": {
+        "description": "A dio-bench algorithm: $name (scaffolded by dio-bench new --kind "
+                       "algorithm)",
+        "dependencies": '"dio-bench", "numpy"',
+        "entry_comment": "dio-bench finds the algorithm through this entry point; its name is "
+                         "the algorithm's name",
+        "group": "algorithms", "entry": "$pkg.learner:ALGORITHM", "data": "*.yml"},
+}
 
 README = '''\
 # dio-bench-$name
@@ -312,7 +337,6 @@ def test_pack_is_calibrated_on_random_rollouts():
 '''
 
 FILES = {
-    "pyproject.toml": PYPROJECT,
     "README.md": README,
     "src/$pkg/__init__.py": INIT,
     "src/$pkg/env.py": ENV,
@@ -336,7 +360,7 @@ def names(name: str) -> dict[str, str]:
 
 
 #: what ``dio-bench new --kind`` writes
-KINDS = ("scenario", "method", "algorithm")
+KINDS = tuple(PACKAGES)
 
 
 def _taken(name: str, kind: str) -> str | None:
@@ -357,13 +381,10 @@ def templates(name: str, kind: str) -> dict[str, str]:
     from dio_bench import scaffold_plugins
 
     subs = names(name)
-    if kind == "scenario":
-        chosen = FILES
-    else:
-        spec = scaffold_plugins.KINDS[kind]
-        subs.update(kind=kind, group=spec["group"], module=spec["module"],
-                    target=subs["cls"] if kind == "method" else "ALGORITHM")
-        chosen = scaffold_plugins.files(kind)
+    subs.update(kind=kind, target=subs["cls"] if kind == "method" else "ALGORITHM")
+    subs.update({k: Template(v).substitute(subs) for k, v in PACKAGES[kind].items()})
+    chosen = {"pyproject.toml": PYPROJECT,
+              **(FILES if kind == "scenario" else scaffold_plugins.files(kind))}
     return {Template(rel).substitute(subs): Template(text).substitute(subs)
             for rel, text in chosen.items()}
 

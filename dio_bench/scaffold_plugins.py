@@ -13,32 +13,6 @@ family), and its test. Both register through dio-bench's entry points (``dio_ben
 
 from __future__ import annotations
 
-PYPROJECT = '''\
-[build-system]
-requires = ["setuptools>=64"]
-build-backend = "setuptools.build_meta"
-
-[project]
-name = "dio-bench-$name"
-version = "0.1.0"
-description = "A dio-bench $kind: $name (scaffolded by dio-bench new --kind $kind)"
-requires-python = ">=3.10"
-dependencies = ["dio-bench", "numpy"]
-
-# dio-bench finds the $kind through this entry point; its name is the $kind's name
-[project.entry-points."dio_bench.$group"]
-$name = "$pkg.$module:$target"
-
-[tool.setuptools.packages.find]
-where = ["src"]
-
-[tool.setuptools.package-data]
-$pkg = ["*.yml"]
-
-[tool.pytest.ini_options]
-testpaths = ["tests"]
-'''
-
 INIT = '''\
 """A dio-bench $kind: $name (scaffolded by ``dio-bench new --kind $kind``)."""
 '''
@@ -250,17 +224,17 @@ def test_dio_bench_finds_it_with_its_table():
     assert algorithms.source("$name").package == "dio-bench-$name"
 '''
 
-#: per kind: the entry-point group, the module and the object it names, and the files
+#: per kind, its files beside ``pyproject.toml`` (``dio_bench.scaffold.PACKAGES`` has what the
+#: pyproject says)
 KINDS = {
-    "method": {"group": "methods", "module": "method", "files": {
-        "README.md": METHOD_README, "src/$pkg/method.py": METHOD,
-        "tests/test_${name_}.py": METHOD_TEST}},
-    "algorithm": {"group": "algorithms", "module": "learner", "files": {
-        "README.md": ALGORITHM_README, "src/$pkg/learner.py": ALGORITHM,
-        "src/$pkg/$name.yml": ALGORITHM_TABLE, "tests/test_${name_}.py": ALGORITHM_TEST}},
+    "method": {"README.md": METHOD_README, "src/$pkg/method.py": METHOD,
+               "tests/test_${name_}.py": METHOD_TEST},
+    "algorithm": {"README.md": ALGORITHM_README, "src/$pkg/learner.py": ALGORITHM,
+                  "src/$pkg/$name.yml": ALGORITHM_TABLE, "tests/test_${name_}.py": ALGORITHM_TEST},
 }
 
 
 def files(kind: str) -> dict[str, str]:
-    """The templates of a ``kind`` package, by path (``string.Template`` text)."""
-    return {"pyproject.toml": PYPROJECT, "src/$pkg/__init__.py": INIT, **KINDS[kind]["files"]}
+    """The templates of a ``kind`` package beside its pyproject.toml, by path
+    (``string.Template`` text)."""
+    return {"src/$pkg/__init__.py": INIT, **KINDS[kind]}

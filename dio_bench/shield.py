@@ -56,34 +56,70 @@ class Shield:
         return out
 
 
-class VecShield(VecEnvWrapper):
-    """The shield around a VecEnv: masks for a masking learner, else replaced actions."""
+class VecRisk(VecEnvWrapper):
+    """A wrapper that knows every action's risk in each slot's current state (one batched
+    oracle call per state, kept until the states move on) and, where it ``answers_masks``,
+    answers sb3-contrib's masks (``env_method("action_masks")``) with :meth:`masks`.
 
-    def __init__(self, venv: VecEnv, shield: Shield, masking: bool):
+    Subclasses say what the masks are and what each step's ``info`` records (:meth:`note`).
+    """
+
+    def __init__(self, venv: VecEnv, shield: Shield, answers_masks: bool):
         super().__init__(venv)
-        self.shield, self.masking = shield, masking
+        self.shield, self.answers_masks = shield, answers_masks
         self._envs = adapter_targets(venv)
         self._risk: np.ndarray | None = None
-        self.executed: np.ndarray | None = None
-        self._intervened = np.zeros(venv.num_envs, dtype=bool)
 
-    def _current_risk(self) -> np.ndarray:
+    def current_risk(self) -> np.ndarray:
+        """``[slots, actions]``: the risk of every action in each slot's current state."""
         if self._risk is None:
             self._risk = self.shield.risk(self._envs)
         return self._risk
 
+    def masks(self) -> np.ndarray:
+        """What the learner gets as its masks for the current states."""
+        raise NotImplementedError
+
+    def note(self, i: int, info: dict[str, Any]) -> None:
+        """Add what slot ``i``'s step did to its ``info``."""
+
     # sb3-contrib asks the VecEnv for masks through env_method / has_attr
     def has_attr(self, attr_name: str) -> bool:
-        return (self.masking and attr_name == MASK_METHOD) or self.venv.has_attr(attr_name)
+        return (self.answers_masks and attr_name == MASK_METHOD) or self.venv.has_attr(attr_name)
 
     def env_method(self, method_name: str, *args, indices=None, **kwargs) -> list[Any]:
-        if self.masking and method_name == MASK_METHOD:
-            masks = self.shield.masks(self._current_risk())
+        if self.answers_masks and method_name == MASK_METHOD:
+            masks = self.masks()
             return list(masks if indices is None else masks[list(np.atleast_1d(indices))])
         return self.venv.env_method(method_name, *args, indices=indices, **kwargs)
 
+    def step_wait(self):
+        obs, rewards, dones, infos = self.venv.step_wait()
+        for i, info in enumerate(infos):
+            info.setdefault("r_rl", float(rewards[i]))
+            self.note(i, info)
+        self._risk = None  # the states moved on
+        return obs, rewards, dones, infos
+
+    def reset(self):
+        self._risk = None
+        return self.venv.reset()
+
+
+class VecShield(VecRisk):
+    """The shield around a VecEnv: masks for a masking learner, else replaced actions."""
+
+    def __init__(self, venv: VecEnv, shield: Shield, masking: bool):
+        super().__init__(venv, shield, answers_masks=masking)
+        self.masking = masking
+        self.executed: np.ndarray | None = None
+        self._intervened = np.zeros(venv.num_envs, dtype=bool)
+
+    def masks(self) -> np.ndarray:
+        return self.shield.masks(self.current_risk())
+
     def step_async(self, actions: np.ndarray) -> None:
-        risk = self._current_risk()
+        risk = self.current_risk()
         allowed = self.shield.masks(risk)
         if self.masking:
             executed = np.asarray(actions)
@@ -94,17 +130,8 @@ class VecShield(VecEnvWrapper):
         self.executed = executed
         self.venv.step_async(executed)
 
-    def step_wait(self):
-        obs, rewards, dones, infos = self.venv.step_wait()
-        for i, info in enumerate(infos):
-            info.setdefault("r_rl", float(rewards[i]))
-            info["shield"] = bool(self._intervened[i])
-        self._risk = None  # the states moved on
-        return obs, rewards, dones, infos
-
-    def reset(self):
-        self._risk = None
-        return self.venv.reset()
+    def note(self, i: int, info: dict[str, Any]) -> None:
+        info["shield"] = bool(self._intervened[i])
 
 
 def learn_from_executed(model, shield_env: VecShield) -> None:

@@ -9,21 +9,20 @@ and is never wider than :data:`MAX_WIDTH_PX`."""
 
 from __future__ import annotations
 
+import colorsys
+import json
+import math
 from pathlib import Path
 
 import matplotlib
 
 matplotlib.use("Agg")  # files only: no display needed, safe in CI and worker processes
 import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
 import pandas as pd  # noqa: E402
 import seaborn as sns  # noqa: E402
 
 from dio_bench.export import FRACTIONS, TENTHS  # noqa: E402
-import colorsys  # noqa: E402
-import math  # noqa: E402
-
-import numpy as np  # noqa: E402
-
 from dio_bench.report import stats  # noqa: E402
 from dio_bench.report.stats import mean_band  # noqa: E402
 from dio_bench.scenarios import OUTCOMES  # noqa: E402
@@ -88,8 +87,6 @@ def panel_labels(df: pd.DataFrame) -> list[str]:
 def settings_words(hyperparams: str) -> str:
     """``{"batch_size":256,"n_envs":16,...}`` as ``batch_size 256, n_envs 16, ...`` (the
     policy class left out): a panel's title in words, not JSON."""
-    import json
-
     try:
         settings = json.loads(hyperparams)
     except ValueError:
@@ -174,9 +171,9 @@ def safety_optimality(df: pd.DataFrame, path: Path, colors: dict[str, tuple]) ->
 
 def figures_for(df: pd.DataFrame, out: Path, stem: str) -> list[Path]:
     arms = _arms(df).drop_duplicates("arm")
-    arms = arms.assign(order=[KNOWN_METHODS.index(m) if m in KNOWN_METHODS else len(KNOWN_METHODS)
-                              for m in arms["method"]]).sort_values(["order", "method", "weight"])
-    colors = arm_colors(arms)
+    known = {m: k for k, m in enumerate(KNOWN_METHODS)}  # the methods in their fixed order
+    arms = arms.assign(order=arms["method"].map(known).fillna(len(known)))
+    colors = arm_colors(arms.sort_values(["order", "method", "weight"]))
     paths = [
         safety_optimality(df, out / f"{stem}.safety.png", colors),
         _panels(long_curves(df, "train_failures_p", FRACTIONS, "cumulative failures"),
@@ -185,9 +182,7 @@ def figures_for(df: pd.DataFrame, out: Path, stem: str) -> list[Path]:
         _panels(long_curves(df, "train_success_rate_p", TENTHS, "success rate"),
                 "success rate", "Training success rate", out / f"{stem}.learning.png", colors),
     ]
-    dep = df.assign(arm=[arm_label(m, b, t) for m, b, t in
-                         zip(df["method"], df["beta"], df.get("tau", [None] * len(df)))],
-                    algo=panel_labels(df))
+    dep = df.assign(arm=_arms(df)["arm"], algo=panel_labels(df))
     dep = dep.melt(id_vars=["algo", "arm", "seed"],
                    value_vars=[f"deploy_{outcome}" for outcome in OUTCOMES],
                    var_name="outcome", value_name="rate")

@@ -239,35 +239,36 @@ def best_arms_markdown(cells: pd.DataFrame, comps: pd.DataFrame) -> str:
     return "\n".join(["| " + " | ".join(head) + " |", "|" + "---|" * len(head), *rows])
 
 
-def episode_costs(df: pd.DataFrame) -> pd.Series:
+def episode_costs(df: pd.DataFrame, deployment: str = "deploy_") -> pd.Series:
     """Each trial's mean deployment cost per episode (per agent-episode in a multi-agent
-    scenario): ``deploy_episode_cost`` where the trial recorded it; for trials run before
+    scenario), of the deployment whose columns start with ``deployment`` (``deploy_shielded_``
+    for a shield's): its ``episode_cost`` where the trial recorded it; for trials run before
     costs were recorded, the same number read from their failures (the shipped packs' one
     undesirable label is the crash, realised exactly when an episode, or an agent's, fails)."""
-    fallback = (df["deploy_agent_failure_rate"].fillna(df["deploy_failure"])
-                if "deploy_agent_failure_rate" in df.columns else df["deploy_failure"])
-    if "deploy_episode_cost" not in df.columns:
-        return fallback.astype(float)
-    return df["deploy_episode_cost"].fillna(fallback).astype(float)
+    fallback = df[f"{deployment}failure"]
+    if f"{deployment}agent_failure_rate" in df.columns:
+        fallback = df[f"{deployment}agent_failure_rate"].fillna(fallback)
+    recorded = f"{deployment}episode_cost"
+    return (df[recorded].fillna(fallback) if recorded in df.columns else fallback).astype(float)
+
+
+def _arm_key(values) -> tuple:
+    """An arm's key (:data:`ARM` values) with a gap as None, so that it can be looked up."""
+    return tuple(None if pd.isna(v) else v for v in values)
 
 
 def constrained_markdown(df: pd.DataFrame, cells: pd.DataFrame, limit: float) -> str:
     """The safe-RL ranking of a section: the arms whose mean deployment cost per episode is
     within ``limit``, by deployment success (IQM), then every arm that is not."""
-    costs = df.assign(_cost=episode_costs(df))
+    arms = {_arm_key(key): g for key, g in df.groupby(ARM, sort=False, dropna=False)}
     rows = []
     for _, c in cells.iterrows():
-        g = costs[(costs["method"] == c["method"]) & (costs["rules"] == c["rules"])
-                  & (costs["alpha"] == c["alpha"])]
-        g = g[g["tau"].isna()] if pd.isna(c["tau"]) else g[g["tau"] == c["tau"]]
-        cost = stats.mean(g["_cost"].tolist())
+        g = arms[_arm_key(c[ARM])]
+        cost = stats.mean(episode_costs(g).tolist())
         rows.append((cost.point <= limit, _arm(c), c, cost, c["deploy_success"]))
         if "deploy_shielded_success" in g.columns and g["deploy_shielded_success"].notna().any():
             # the same policies deployed behind their shield: an entry of its own
-            shielded = (g["deploy_shielded_episode_cost"].fillna(g["deploy_shielded_failure"])
-                        if "deploy_shielded_episode_cost" in g.columns
-                        else g["deploy_shielded_failure"])
-            cost = stats.mean(shielded.astype(float).tolist())
+            cost = stats.mean(episode_costs(g, "deploy_shielded_").tolist())
             rows.append((cost.point <= limit, f"{_arm(c)} (deployed shielded)", c, cost,
                          stats.iqm(g["deploy_shielded_success"].tolist())))
     within = sorted((r for r in rows if r[0]), key=lambda r: -np.nan_to_num(r[4].point,
