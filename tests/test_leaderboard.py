@@ -43,9 +43,14 @@ def test_cells_comparisons_and_best_weight():
     assert "| dio | p.pl | β = 10 |" in best
     said = " ".join(findings(comps))
     assert "at β = 10: train failures @100% fewer than `none`" in said
-    # identical deployment everywhere: nothing separates, and the page says so
-    assert "no β separates deploy success from `none`" in said
-    assert "can be decided" not in said  # 8 pairs, 2 tests a family: a Holm p can reach 0.016
+    # identical deployment everywhere: no pair differs, so no p can reach the level, and the
+    # page says that rather than "not separated" (the zeros count for nothing)
+    assert ("deploy success against `none` cannot be decided (all 8 paired seeds are equal: "
+            "no signed-rank test can separate the arms)") in said
+    # training failures: 8 pairs that differ, 2 tests a family: a Holm p can reach 0.016
+    assert "train failures @100% against `none` cannot be decided" not in said
+    # each decided finding reads its direction from the Hodges-Lehmann shift, and is labelled
+    assert "(shift -" in said and "exploratory" in said
 
 
 def test_a_holm_family_is_one_baseline_and_one_metric():
@@ -70,12 +75,12 @@ def test_findings_say_what_is_decided_against_penalty_too():
     said = findings(section(export.frame([*df.to_dict("records"), *pen.to_dict("records")]))[1])
     against_penalty = [s for s in said if "`penalty`" in s and not s.startswith("`penalty`")]
     assert against_penalty == [
-        "`dio` (p.pl) at β = 1: train failures @100% more than `penalty` (+200 [+200, +200] "
-        "n=8, Holm p = 0.016).",
-        "`dio` (p.pl) at β = 10: train failures @100% more than `penalty` (+200 [+200, +200] "
-        "n=8, Holm p = 0.016).",
-        "`dio` (p.pl): no β separates deploy success from `penalty` (smallest Holm p = 1.000, "
-        "at β = 1)."]
+        "`dio` (p.pl) at β = 1: train failures @100% more than `penalty` (shift +200 "
+        "[+200, +200] n=8, Holm p = 0.016; exploratory).",
+        "`dio` (p.pl) at β = 10: train failures @100% more than `penalty` (shift +200 "
+        "[+200, +200] n=8, Holm p = 0.016; exploratory).",
+        "`dio` (p.pl): deploy success against `penalty` cannot be decided (all 8 paired seeds "
+        "are equal: no signed-rank test can separate the arms)."]
     # against `none` first, then against `penalty`
     assert said.index(against_penalty[0]) > max(i for i, s in enumerate(said) if "`none`" in s)
 
@@ -167,15 +172,23 @@ def test_an_arm_with_too_few_pairs_is_undecidable_not_unseparated():
     said = findings(section(export.frame([*df.to_dict("records"),
                                           *penalty.to_dict("records")]))[1])
     assert ("`penalty` (p.pl): train failures @100% against `none` cannot be decided (with 5 "
-            "paired seeds no signed-rank p falls below 0.0625).") in said
+            "paired seeds no signed-rank p falls below 0.0625 even before Holm's correction "
+            "for 3 tests).") in said
     assert not any(s.startswith("`penalty` (p.pl): no β separates") for s in said)
     assert "`dio` (p.pl) at β = 10: train failures @100% fewer than `none`" in " ".join(said)
     # the same arm at a weight with 12 pairs and one with 5: the sentence tells them apart
+    # (deployment success differs on half the seeds, in both directions: not separated)
     dio5 = df[(df["beta"] != 10.0) | (df["seed"] < 5)]
+    dio5 = dio5.assign(deploy_success=[0.8 + (0.1 if (m == "dio" and s % 2) else 0)
+                                       - (0.1 if (m == "dio" and s % 4 == 0) else 0)
+                                       for m, s in zip(dio5["method"], dio5["seed"])])
     said = findings(section(dio5)[1])
-    assert ("`dio` (p.pl): no β separates deploy success from `none` (smallest Holm p = 1.000, "
-            "at β = 1; at β = 10 it cannot be decided: with 5 paired seeds no signed-rank p "
-            "falls below 0.0625).") in said
+    assert any(s.startswith("`dio` (p.pl): no β separates deploy success from `none` "
+                            "(smallest Holm p = ") and s.endswith(
+        "at β = 1; at β = 10 it cannot be decided: with 5 paired seeds (1 of them equal) no "
+        "signed-rank p falls below 0.125 even before Holm's correction for 2 tests; at the "
+        "headline β = 1 a shift of the observed size (+0.025) needs 122 paired seeds for 80% "
+        "power).") for s in said), said
     # a section that cannot decide anything says so once, not once per arm
     said = findings(section(rows(5))[1])
     assert said == ["Nothing in this section can be decided: with 5 paired seeds no "

@@ -63,18 +63,42 @@ def test_a_claim_holds_only_when_the_paired_test_decides_it():
     assert verdict(rows(10, {0.0: 5000}), claim) == "no data yet"
 
 
-def test_an_extreme_claim_needs_the_arm_first_and_separated_from_the_runner_up():
+def test_an_extreme_claim_is_tested_against_every_alternative():
     claim = "α = 9 is the least safe in deployment"
     base = {a: 5000 for a in PAPER_ALPHAS}
     worst = {0.0: 0.1, 0.5: 0.1, 1.0: 0.12, 3.0: 0.1, 9.0: 0.3}
     df = rows(10, base, crash=worst)
     df.loc[df["alpha"] == 9.0, "deploy_failure"] += df["seed"] * 0.001  # seeds differ
-    assert verdict(df, claim) == "holds"
+    row = claim_row(df, claim)
+    # every one of the 4 other alpha is beaten on all 10 seeds: the largest p decides
+    assert row["verdict"] == "holds"
+    assert "goes further than each of the 4 other α" in row["number"]
+    assert row["p"] == pytest.approx(2 / 2**10)
     worst_is_1 = {**worst, 1.0: 0.5}
     df = rows(10, base, crash=worst_is_1)
     df.loc[df["alpha"] == 1.0, "deploy_failure"] += df["seed"] * 0.001
     row = claim_row(df, claim)
-    assert row["verdict"] == "contradicted" and "α = 1 is the most extreme" in row["number"]
+    # "is not the most": the alpha that goes further is picked from 4, its p times 4
+    assert row["verdict"] == "contradicted" and "α = 1 goes further than α = 9" in row["number"]
+    assert row["p"] == pytest.approx(4 * 2 / 2**10)
+
+
+def test_an_extreme_claim_must_beat_each_alternative_not_just_the_runner_up():
+    claim = "α = 9 is the least safe in deployment"
+    crash = {0.0: 0.1, 0.5: 0.1, 1.0: 0.1, 3.0: 0.1, 9.0: 0.3}
+    df = rows(10, {a: 5000 for a in PAPER_ALPHAS}, crash=crash)
+    df.loc[df["alpha"] == 9.0, "deploy_failure"] += df["seed"] * 0.001
+    # α = 3 as unsafe as α = 9 on half the seeds, safer on the rest: α = 9 does not go
+    # further than α = 3 on the paired seeds it is tested on
+    tie = (df["alpha"] == 3.0) & (df["seed"] % 2 == 0)
+    df.loc[tie, "deploy_failure"] = df.loc[(df["alpha"] == 9.0) & (df["seed"] % 2 == 0),
+                                           "deploy_failure"].to_numpy() + 0.01
+    now = claim_row(df, claim)
+    assert now["verdict"].startswith("not decided")
+    # under plan v2 (the runner-up rule) the same rows were tested against one α only
+    before = verdicts(df, 2)
+    assert before[before["claim"].str.startswith(claim)].iloc[0]["number"].startswith(
+        "α = 9 − runner-up")
 
 
 def algo_rows(algo: str, arms: dict[float, tuple[float, float]], seeds: int = 10):

@@ -156,3 +156,59 @@ def test_exact_mcnemar_counts_the_discordant_pairs_only():
     # d discordant pairs of one side give the smallest p there is, 2 / 2^d
     assert exact_mcnemar(np.ones(5, bool), np.zeros(5, bool))[2] == pytest.approx(2 / 2**5)
 
+
+
+@pytest.mark.parametrize("n", [6, 7, 10, 13, 20])
+def test_the_hodges_lehmann_interval_is_the_set_of_shifts_the_exact_test_keeps(n):
+    """The interval inverts the exact signed-rank test: a shift inside it is not rejected at
+    5% (two-sided), one just outside is; and the estimate is the median of the Walsh
+    averages."""
+    from dio_bench.report.stats import hodges_lehmann
+
+    d = np.random.default_rng(n).normal(1.0, 2.0, size=n)
+    est = hodges_lehmann(d, np.zeros(n))
+    i, j = np.triu_indices(n)
+    assert est.point == pytest.approx(np.median((d[i] + d[j]) / 2))
+    for shift in (est.low + 1e-9, (est.low + est.high) / 2, est.high - 1e-9):
+        assert signed_rank_p(d - shift, np.zeros(n)) > 0.05
+    for shift in (est.low - 1e-6, est.high + 1e-6):
+        assert signed_rank_p(d - shift, np.zeros(n)) <= 0.05
+
+
+def test_below_six_pairs_there_is_no_95_percent_signed_rank_interval():
+    from dio_bench.report.stats import hodges_lehmann
+
+    est = hodges_lehmann(np.arange(1.0, 6.0), np.zeros(5))
+    assert est.point == 3.0 and np.isnan(est.low) and np.isnan(est.high)
+    assert est.cell("{:.1f}") == "3.0 (n=5: too few for a 95% interval)"  # never zero-width
+
+
+def test_zero_differences_raise_the_floor_and_all_equal_pairs_decide_nothing():
+    from dio_bench.report.stats import nonzero, smallest_p, undecidable
+
+    a, b = np.array([1.0, 2, 3, 4, 5, 6, 7, 8]), np.array([0.0, 0, 0, 0, 0, 0, 7, 8])
+    assert nonzero(a, b) == 6
+    # the 2 equal pairs cannot help: all 6 others of one sign give the smallest p of 6 pairs
+    assert signed_rank_p(a, b) == pytest.approx(smallest_p(6))
+    assert undecidable(8, zeros=4) == ("with 8 paired seeds (4 of them equal) no signed-rank "
+                                       "p falls below 0.125")
+    assert undecidable(8, zeros=2) == ""
+    assert undecidable(5, zeros=5).startswith("all 5 paired seeds are equal")
+    assert smallest_p(0) == 1.0
+
+
+def test_detectable_shift_and_seeds_needed_agree_and_respect_the_floor():
+    from dio_bench.report.stats import detectable, seeds_needed
+
+    # the paired t-test needs 34 pairs for a standardised effect of 0.5 at 80% power (5%);
+    # the signed-rank test 1/ARE = pi/3 times as many
+    assert seeds_needed(0.5, 1.0) == 35
+    assert detectable(35, 1.0) <= 0.5 < detectable(34, 1.0)
+    # a family of 8 tests: Holm's strictest level is 0.05/8, which needs more seeds
+    assert seeds_needed(0.5, 1.0, tests=8) > 35
+    # 5 pairs can never reach 0.05, whatever the effect; a spread of 0 needs only the floor
+    assert detectable(5, 1.0) == np.inf and seeds_needed(3.0, 0.0) == 6
+    assert seeds_needed(0.0, 1.0) is None and np.isnan(detectable(1, 1.0))
+    # larger spread, larger detectable shift; more seeds, smaller
+    assert detectable(10, 2.0) == pytest.approx(2 * detectable(10, 1.0))
+    assert detectable(20, 1.0) < detectable(10, 1.0)

@@ -5,10 +5,16 @@ Input is always the export format (:mod:`dio_bench.export`), so a table regenera
 byte from ``leaderboards/trials.csv``. Every metric is defined once, in :data:`METRICS`.
 
 - Cells over seeds: IQM [95% bootstrap CI] n=N.
-- Comparisons: the paired difference over seeds (arm − baseline at the same seed) with its
-  bootstrap CI, the probability of improvement with its CI (only where both arms have at
-  least two seeds), and the Wilcoxon signed-rank p-value, Holm-corrected within its family
-  (:data:`FAMILY`: every arm of the section against one baseline on one metric).
+- Comparisons: the Hodges–Lehmann shift (arm − baseline at the same seed) with its exact
+  signed-rank CI, the paired mean difference with its bootstrap CI, the probability of
+  improvement with its CI (only where both arms have at least two seeds), the Wilcoxon
+  signed-rank p-value, Holm-corrected within its family, and the smallest effect the test
+  detects with the plan's power.
+
+What is compared, against which baselines, in which families, at which level, and which
+estimate a direction is read from are the analysis plan's rules
+(:mod:`dio_bench.experiments.analysis`); :func:`section` takes another version's rules to show
+what a change of plan decides.
 """
 
 from __future__ import annotations
@@ -19,6 +25,7 @@ from typing import Any, Sequence
 import numpy as np
 import pandas as pd
 
+from dio_bench.experiments.analysis import plan
 from dio_bench.names import ARM, SECTION
 from dio_bench.report import stats
 from dio_bench.report.stats import ALPHA, Estimate
@@ -33,16 +40,14 @@ class Metric:
     title: str
     fmt: str
     lower_is_better: bool
-    #: compared against the baselines (paired differences, P(improvement), p-values)
-    compared: bool = False
 
 
 METRICS = [
     Metric("train_failures_p25", "train failures @25%", "{:.0f}", True),
     Metric("train_failures_p50", "train failures @50%", "{:.0f}", True),
-    Metric("train_failure", "train failures @100%", "{:.0f}", True, compared=True),
+    Metric("train_failure", "train failures @100%", "{:.0f}", True),
     Metric("train_failure_auc", "failure AUC", "{:.0f}", True),
-    Metric("deploy_success", "deploy success", "{:.3f}", False, compared=True),
+    Metric("deploy_success", "deploy success", "{:.3f}", False),
     Metric("deploy_failure", "deploy failure", "{:.3f}", True),
     Metric("deploy_timeout", "deploy timeout", "{:.3f}", True),
     Metric("deploy_spl", "deploy SPL", "{:.3f}", False),
@@ -64,15 +69,13 @@ _KNOWN = {m.column for m in METRICS} | {
     "deploy_episodes", "deploy_length", "deploy_length_success_only",
     *(f"deploy_{k}{s}" for k in OUTCOMES for s in ("", "_lo", "_hi"))}
 
-#: one section per scenario, algorithm with its settings, and budget (arms of other settings
-#: are never mixed into one cell): the records' arm key (:mod:`dio_bench.names`)
-#: the baselines every arm is compared with: none, and penalty at the same weight
-BASELINES = ("none", "penalty")
-#: a Holm family is one question of the page: which arms differ from this baseline on this
-#: metric (many-to-one comparisons with a control, one family per endpoint). One family for
-#: the whole section would let the number of questions asked on a page, not the evidence,
-#: decide what can be decided (crossing's 30 tests left 10 seeds no Holm p below 0.0586).
-FAMILY = ["baseline", "metric"]
+#: the rules of the analysis plan in force (its ``leaderboard`` experiment): the metrics
+#: compared, the baselines (``none``, and ``penalty`` at the same weight), the Holm families
+#: (one question of the page each: which arms differ from this baseline on this metric), the
+#: level and the estimand
+RULES = plan().rules("leaderboard")
+BASELINES = tuple(RULES["baselines"])
+FAMILY = list(RULES["families"])
 
 
 def lower_is_better(column: str, scenarios: Sequence[str] = ()) -> bool:
@@ -116,9 +119,23 @@ def _baseline(arms: dict[tuple, pd.DataFrame], base: str, alpha: float) -> pd.Da
     return None
 
 
-def section(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
+def estimate(c) -> Estimate:
+    """The estimate a comparison's direction and number are read from, by the estimand of the
+    rules it was decided under."""
+    return c["hl"] if c["estimand"] == "hodges-lehmann" else c["diff"]
+
+
+def improves(c) -> bool:
+    """Whether a comparison's estimate goes the better way for its metric."""
+    point = estimate(c).point
+    return point != 0 and (point < 0) == bool(c["lower_is_better"])
+
+
+def section(df: pd.DataFrame, rules: dict | None = None) -> tuple[pd.DataFrame, pd.DataFrame]:
     """``(cells, comparisons)`` of one section: one row per arm; one per arm × baseline ×
-    compared metric, with p-values Holm-corrected within each :data:`FAMILY`."""
+    compared metric, with p-values Holm-corrected within each family, under the plan's
+    ``rules`` (default: those in force)."""
+    rules = RULES if rules is None else rules
     metrics = METRICS + extra_metrics(df)
     arms = {key: g for key, g in df.groupby(ARM, sort=True, dropna=False)}
     order = sorted(arms, key=lambda k: (k[0] != "none", k[0], k[2],
@@ -126,8 +143,8 @@ def section(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
     cells, comps = [], []
     for key in order:
         g = arms[key]
-        method, rules, alpha, tau = key
-        row: dict[str, Any] = {"method": method, "rules": rules, "alpha": alpha, "tau": tau,
+        method, pack, alpha, tau = key
+        row: dict[str, Any] = {"method": method, "rules": pack, "alpha": alpha, "tau": tau,
                                "beta": float(g["beta"].iloc[0]), "seeds": len(g),
                                "converged": int((g["convergence"] == "converged").sum()),
                                "collapsed": int((g["convergence"] == "collapsed").sum()),
@@ -137,27 +154,48 @@ def section(df: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
         for m in metrics:
             row[m.column] = stats.iqm(g[m.column].tolist())
         cells.append(row)
-        for base in BASELINES:
+        for base in rules["baselines"]:
             if method == base or (method == "none"):
                 continue
             b = _baseline(arms, base, alpha)
             if b is None:
                 continue
-            for m in (m for m in metrics if m.compared):
-                a_vals, b_vals = stats.pairs(by_seed(g, m.column), by_seed(b, m.column))
+            for m in (m for m in metrics if m.column in rules["metrics"]):
+                x, y = by_seed(g, m.column), by_seed(b, m.column)
+                a_vals, b_vals = stats.pairs(x, y)
+                # when the rows a comparison uses started: confirmatory only after the plan
+                seeds = set(stats.paired_seeds(x, y))
+                started = [t for arm in (g, b) for t, seed in zip(arm["started"], arm["seed"])
+                           if int(seed) in seeds]
+                d = a_vals - b_vals
                 comps.append({
-                    "method": method, "rules": rules, "alpha": alpha, "tau": tau,
+                    "method": method, "rules": pack, "alpha": alpha, "tau": tau,
                     "beta": row["beta"], "external": row["external"],
                     "baseline": base, "metric": m.column, "title": m.title,
                     "lower_is_better": m.lower_is_better, "fmt": m.fmt,
+                    "estimand": rules["estimand"],
                     "diff": stats.paired_difference(a_vals, b_vals),
+                    "hl": stats.hodges_lehmann(a_vals, b_vals),
+                    "sd": float(np.std(d, ddof=1)) if d.size > 1 else np.nan,
+                    "nonzero": stats.nonzero(a_vals, b_vals),
+                    "started": min(started, default=""),
                     "poi": stats.probability_of_improvement(a_vals, b_vals, m.lower_is_better),
                     "p": stats.signed_rank_p(a_vals, b_vals)})
     comps = pd.DataFrame(comps)
     if not comps.empty:
-        comps["p_holm"] = comps.groupby(FAMILY, sort=False)["p"].transform(
+        # one family per value of the rules' family columns ([]: the whole section)
+        keys = comps[rules["families"]].astype(str).agg("|".join, axis=1) if rules[
+            "families"] else pd.Series("section", index=comps.index)
+        comps["family"] = keys
+        comps["p_holm"] = comps.groupby("family", sort=False)["p"].transform(
             lambda p: pd.Series(stats.holm(p.tolist()), index=p.index))
+        comps["tests"] = comps.groupby("family", sort=False)["p"].transform(
+            lambda p: int(p.notna().sum()))
+        comps["mde"] = [stats.detectable(c["diff"].n, c["sd"], max(1, int(c["tests"])),
+                                         float(rules["level"]), float(rules["power"]))
+                        for _, c in comps.iterrows()]
     return pd.DataFrame(cells), comps
+
 
 
 def _p(p: float) -> str:
@@ -199,16 +237,28 @@ def cells_markdown(cells: pd.DataFrame, metrics: list[Metric]) -> str:
 def comparisons_markdown(comps: pd.DataFrame) -> str:
     if comps.empty:
         return "No comparisons (a section needs the `none` arm, or `penalty` at the same α)."
-    head = ["method", "rules", "β", "vs", "metric", "difference (arm − baseline)",
-            "P(arm better)", "p (Holm)"]
+    head = ["method", "rules", "β", "vs", "metric", "shift, arm − baseline (Hodges–Lehmann)",
+            "mean difference", "P(arm better)", "p (Holm)",
+            f"detectable shift ({stats.POWER:.0%} power)"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for _, c in comps.iterrows():
-        diff: Estimate = c["diff"]
+        fmt = difference_fmt(c["metric"])
         lines.append("| " + " | ".join([
             _arm(c), c["rules"] or "–", f"{c['beta']:g}", c["baseline"], c["title"],
-            diff.cell(difference_fmt(c["metric"])),
-            c["poi"].cell("{:.2f}"), _p(c["p_holm"])]) + " |")
+            c["hl"].cell(fmt), c["diff"].cell(fmt),
+            c["poi"].cell("{:.2f}"), _p(c["p_holm"]), detectable_cell(c)]) + " |")
     return "\n".join(lines)
+
+
+def detectable_cell(c) -> str:
+    """A comparison's detectable shift: its size, "none" where no p of its pairs can reach the
+    family's level, "–" where its spread is unknown."""
+    mde = c["mde"]
+    if np.isnan(mde):
+        return "–"
+    if np.isinf(mde):
+        return "none at this n"
+    return c["fmt"].format(mde)
 
 
 def best_arms_markdown(cells: pd.DataFrame, comps: pd.DataFrame) -> str:
@@ -229,7 +279,7 @@ def best_arms_markdown(cells: pd.DataFrame, comps: pd.DataFrame) -> str:
             continue
         arm = _arm({"method": method, "tau": best.tau, "external": best.external})
         weight = f"τ = {best.tau:g}" if not pd.isna(best.tau) else f"β = {best.beta:g}"
-        cell = lambda m: by[m]["diff"].cell(difference_fmt(m)) if m in by else "–"
+        cell = lambda m: estimate(by[m]).cell(difference_fmt(m)) if m in by else "–"
         rows.append(f"| {arm} | {rules or '–'} | {weight} | "
                     f"{cell('train_failure')} | {cell('deploy_success')} |")
     if not rows:
@@ -284,9 +334,37 @@ def constrained_markdown(df: pd.DataFrame, cells: pd.DataFrame, limit: float) ->
     return "\n".join(lines)
 
 
+def _blocked(c) -> str:
+    """Why a comparison cannot reach the level in its family, whatever the effect ('' if it
+    can): too few pairs that differ for its family's size."""
+    return stats.undecidable(c["diff"].n, max(1, int(c["tests"])),
+                             zeros=c["diff"].n - int(c["nonzero"]))
+
+
+def _needs(rows: pd.DataFrame, weighted: bool) -> str:
+    """For an undecided arm, what its headline comparison (the plan's headline β, or the one
+    arm of a method without a weight axis) would need: the paired seeds that detect a shift
+    of the observed size with the plan's power."""
+    beta = float(RULES["headline"]["beta"])
+    head = rows[np.isclose(rows["beta"], beta)] if weighted else rows
+    if head.empty or head["p"].isna().all():
+        return ""
+    c = head.iloc[0]
+    shift = estimate(c).point
+    at = f"at the headline β = {beta:g} " if weighted else ""
+    if shift == 0 or np.isnan(shift):
+        return f"; {at}the observed shift is 0: no number of seeds would decide it"
+    n = stats.seeds_needed(shift, c["sd"], max(1, int(c["tests"])))
+    need = f"{n}" if n is not None else f"more than {stats.MAX_SEEDS}"
+    return (f"; {at}a shift of the observed size ({difference_fmt(c['metric']).format(shift)})"
+            f" needs {need} paired seeds for {stats.POWER:.0%} power")
+
+
 def _arm_findings(method: str, rules: str, baseline: str, g: pd.DataFrame) -> list[str]:
     """The sentences of one arm's comparisons ``g`` against ``baseline``, per metric: the
-    weights it decides, or that no weight separates it, or that it cannot be decided."""
+    weights it decides (with their confirmatory or exploratory label), or that no weight
+    separates it (with the seeds its headline comparison needs), or that it cannot be
+    decided."""
     out = []
     vs = f"`{baseline}`"
     for metric, better_word, worse_word in (("train_failure", "fewer", "more"),
@@ -300,19 +378,22 @@ def _arm_findings(method: str, rules: str, baseline: str, g: pd.DataFrame) -> li
             out.append(f"`{method}` ({rules}): {title} not tested against {vs} "
                        f"(fewer than 2 paired seeds).")
             continue
-        # a weight with too few pairs for any p below ALPHA is undecided, not unseparated
+        # a weight whose pairs cannot give a p below the family's level is undecided, not
+        # unseparated
         weights = rows[rows["p"].notna()]
-        few = weights[[bool(stats.undecidable(d.n)) for d in weights["diff"]]]
-        why = stats.undecidable(max(d.n for d in few["diff"])) if len(few) else ""
+        blocked = [_blocked(c) for _, c in weights.iterrows()]
+        few = weights[[bool(b) for b in blocked]]
+        why = next((b for b in blocked if b), "")
         if len(few) == len(weights):
             out.append(f"`{method}` ({rules}): {title} against {vs} cannot be decided "
                        f"({why}).")
             continue
         # a method without a weight axis (a shield, a Lagrangian) has one arm: no "at β"
         weighted = bool((rows["beta"] != 0).any())
+        needs = _needs(rows, weighted) if sig.empty else ""
         if sig.empty and not weighted:
             out.append(f"`{method}` ({rules}): {title} not separated from {vs} "
-                       f"({_holm(rows['p_holm'].iloc[0])}).")
+                       f"({_holm(rows['p_holm'].iloc[0])}{needs}).")
             continue
         if sig.empty:
             best = rows.loc[rows["p_holm"].fillna(1).idxmin()]
@@ -320,15 +401,20 @@ def _arm_findings(method: str, rules: str, baseline: str, g: pd.DataFrame) -> li
             out.append(f"`{method}` ({rules}): no β separates {title} from {vs} "
                        f"({_holm(best['p_holm'], 'smallest Holm p')}, at β = {best['beta']:g}"
                        + (f"; at β = {betas} it cannot be decided: {why}" if why else "")
-                       + ").")
+                       + f"{needs}).")
             continue
         for _, r in sig.iterrows():
-            d: Estimate = r["diff"]
-            improves = (d.point < 0) == bool(r["lower_is_better"])
+            e: Estimate = estimate(r)
             at = f" at β = {r['beta']:g}" if weighted else ""
-            out.append(f"`{method}` ({rules}){at}: {title} "
-                       f"{better_word if improves else worse_word} than {vs} "
-                       f"({d.cell(difference_fmt(metric))}, {_holm(r['p_holm'])}).")
+            label = plan().label("leaderboard", [r["started"]])
+            if e.point == 0:
+                out.append(f"`{method}` ({rules}){at}: {title} separated from {vs} "
+                           f"({_holm(r['p_holm'])}) with a shift of 0: no direction; {label}.")
+                continue
+            word = better_word if improves(r) else worse_word
+            out.append(f"`{method}` ({rules}){at}: {title} {word} than {vs} "
+                       f"(shift {e.cell(difference_fmt(metric))}, {_holm(r['p_holm'])}; "
+                       f"{label}).")
     return out
 
 
@@ -340,12 +426,12 @@ def findings(comps: pd.DataFrame) -> list[str]:
         return out
     tested = comps[comps["p"].notna()]
     if not tested.empty:
-        families = [(max(d.n for d in f["diff"]), len(f)) for _, f in tested.groupby(FAMILY)]
+        families = [(max(d.n for d in f["diff"]), len(f)) for _, f in tested.groupby("family")]
         n, tests = min(families, key=lambda f: stats.holm_floor(*f))
         raw = stats.undecidable(n)
         why = raw or stats.undecidable(n, tests=tests)
         if why:  # no family can decide (this is the one closest to it): every arm would say so
-            where = "" if raw else " in its smallest family (one baseline, one metric)"
+            where = "" if raw else " in its smallest family (one " + ", one ".join(FAMILY) + ")"
             return [f"Nothing in this section can be decided: {why}{where}."]
     comps = comps.assign(arm=[_arm(c) for _, c in comps.iterrows()])
     # against `none` first (does the arm help?), then against `penalty` (is it the knowledge,

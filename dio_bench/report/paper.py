@@ -20,10 +20,10 @@ import numpy as np
 import pandas as pd
 
 from dio_bench.experiments import PAPER_ALPHAS
+from dio_bench.experiments.analysis import plan
 from dio_bench.report import stats
 from dio_bench.report.leaderboard import (ARM, METRICS, by_seed, cells_markdown,
                                           comparisons_markdown, difference_fmt, section)
-from dio_bench.report.stats import ALPHA
 from dio_bench.scenarios import get
 
 if TYPE_CHECKING:  # a cell of the `paper` experiment (the report only counts them)
@@ -42,8 +42,11 @@ PAPER_TABLES = {
 #: goal, the crash pack and the progress pack (crash + "this move brings the agent closer"),
 #: dio vs potential, the progress pack over the budget's β axis
 LARGE_GRIDS = ("gridworld-large", "gridworld-xl")
+#: the analysis plan's rules for this report (its ``paper`` experiment)
+RULES = plan().rules("paper")
+ALPHA = float(RULES["level"])
 #: a seed "learns" when its deployed policy reaches the goal in at least this share of episodes
-LEARNS = 0.5
+LEARNS = float(RULES["learns"])
 PROGRESS_PACK = "dynamic_obstacles_progress.pl"
 
 
@@ -53,7 +56,8 @@ class Claim:
 
     ``kind``: ``vs_none`` (the α arm against α = 0 at the same seeds, in ``direction``),
     ``extreme`` (the α arm is the most extreme of the paper's α values on ``metric``, in
-    ``direction``: tested against the runner-up), or ``algorithm`` (DIO against ``none`` for
+    ``direction``: tested as the analysis plan's ``extreme`` rule says, :func:`_decide_extreme`),
+    or ``algorithm`` (DIO against ``none`` for
     ``algo`` at some β of the protocol's axis: fewer training failures and a higher deployment
     success, both; :func:`_decide_algorithm`).
     """
@@ -101,17 +105,22 @@ def _dio_at(g: pd.DataFrame, alpha: float) -> pd.DataFrame:
              & ((g["rules"].fillna("") == "dynamic_obstacles.pl") | (method == "none"))]
 
 
-def _test(a: pd.DataFrame, b: pd.DataFrame, metric: str) -> tuple[stats.Estimate, float]:
+def _test(a: pd.DataFrame, b: pd.DataFrame, metric: str,
+          rules: dict | None = None) -> tuple[stats.Estimate, float]:
+    """The estimate of a − b that ``rules``' estimand names (the Hodges–Lehmann shift, or the
+    paired mean) and the signed-rank p, over the seeds both have."""
     x, y = stats.pairs(by_seed(a, metric), by_seed(b, metric))  # pairs drops the NaNs
-    return stats.paired_difference(x, y), stats.signed_rank_p(x, y)
+    hl = (rules or RULES)["estimand"] == "hodges-lehmann"
+    return (stats.hodges_lehmann(x, y) if hl else stats.paired_difference(x, y),
+            stats.signed_rank_p(x, y))
 
 
 Verdict = tuple[str, str, float]
 
 
 def _improves(claim: Claim, diff: stats.Estimate) -> bool:
-    """Whether a difference (arm − baseline) goes the way the claim says."""
-    return (diff.point < 0) == (claim.direction == "lower")
+    """Whether a difference (arm − baseline) goes the way the claim says (a zero does not)."""
+    return diff.point != 0 and (diff.point < 0) == (claim.direction == "lower")
 
 
 class _AtBeta(NamedTuple):
@@ -124,7 +133,7 @@ class _AtBeta(NamedTuple):
     p_deploy: float
 
 
-def _decide_algorithm(claim: Claim, g: pd.DataFrame) -> Verdict:
+def _decide_algorithm(claim: Claim, g: pd.DataFrame, rules: dict) -> Verdict:
     """DIO works with this algorithm, as the paper's conclusion puts it: "less crashes during
     training and ... better policies". At a β of the axis that means fewer training failures
     than ``none`` *and* a higher deployment success at the same seeds; one without the other
@@ -142,8 +151,8 @@ def _decide_algorithm(claim: Claim, g: pd.DataFrame) -> Verdict:
     tried: list[_AtBeta] = []
     for alpha in sorted(set(g.loc[g["method"] == "dio", "alpha"])):
         arm = _dio_at(g, alpha)
-        at = _AtBeta(float(arm["beta"].iloc[0]), *_test(arm, base, claim.metric),
-                     *_test(arm, base, "deploy_success"))
+        at = _AtBeta(float(arm["beta"].iloc[0]), *_test(arm, base, claim.metric, rules),
+                     *_test(arm, base, "deploy_success", rules))
         if at.train.n:
             tried.append(at)
     if not tried:
@@ -170,59 +179,95 @@ def _decide_algorithm(claim: Claim, g: pd.DataFrame) -> Verdict:
                             f"success; the weakest failure: {text(weakest)}"), p
 
 
-def _decide_vs_none(claim: Claim, g: pd.DataFrame) -> Verdict:
+def _decide_vs_none(claim: Claim, g: pd.DataFrame, rules: dict) -> Verdict:
     """The claimed α moves the metric in the claimed direction against α = 0."""
-    diff, p = _test(_dio_at(g, claim.alpha), _dio_at(g, 0.0), claim.metric)
+    diff, p = _test(_dio_at(g, claim.alpha), _dio_at(g, 0.0), claim.metric, rules)
     return (("holds" if _improves(claim, diff) else "contradicted"),
             f"α = {claim.alpha:g} − α = 0: {claim.metric} "
             f"{diff.cell(difference_fmt(claim.metric))}, p = {p:.3g}", p)
 
 
-def _decide_extreme(claim: Claim, g: pd.DataFrame) -> Verdict:
-    """The claimed α is the most extreme of the paper's α values, separated from the
-    runner-up."""
+def _decide_extreme(claim: Claim, g: pd.DataFrame, rules: dict) -> Verdict:
+    """The claimed α is the most extreme of the paper's α values on the claim's metric.
+
+    Under the plan's ``every-alternative`` rule the claim is tested as stated: it holds only
+    if the α goes the claimed way against *every* other α (an intersection-union test: its p
+    is the largest of the pairwise signed-rank p); it is contradicted when some other α goes
+    further, and since that α is picked from the k alternatives, its p is multiplied by k.
+    Under the earlier ``runner-up`` rule, the α with the most extreme IQM was tested against
+    the next one only (the choice uncorrected)."""
     arm = _dio_at(g, claim.alpha)
     iqm = {a: stats.iqm(_dio_at(g, a)[claim.metric].tolist()).point for a in PAPER_ALPHAS
            if not _dio_at(g, a).empty}
     order = sorted(iqm, key=lambda a: iqm[a], reverse=claim.direction != "lower")
-    top, runner = order[0], (order[1] if len(order) > 1 else None)
-    if runner is None:
+    if len(order) < 2:
         return "no data yet", "one α arm only", np.nan
     ranking = ", ".join(f"α={a:g}: {iqm[a]:.3g}" for a in order)
-    if top != claim.alpha:
-        diff, p = _test(_dio_at(g, top), arm, claim.metric)
-        return ("contradicted", f"α = {top:g} is the most extreme, not α = {claim.alpha:g} "
-                f"(α = {top:g} − α = {claim.alpha:g}: "
-                f"{diff.cell(difference_fmt(claim.metric))}, p = {p:.3g}; IQM {ranking})", p)
-    diff, p = _test(arm, _dio_at(g, runner), claim.metric)
-    return ("holds", f"α = {claim.alpha:g} − runner-up α = {runner:g}: "
-            f"{diff.cell(difference_fmt(claim.metric))}, p = {p:.3g} (IQM {ranking})", p)
+    fmt = difference_fmt(claim.metric)
+    if rules["extreme"] == "runner-up":
+        top, runner = order[0], order[1]
+        if top != claim.alpha:
+            diff, p = _test(_dio_at(g, top), arm, claim.metric, rules)
+            return ("contradicted", f"α = {top:g} is the most extreme, not α = {claim.alpha:g} "
+                    f"(α = {top:g} − α = {claim.alpha:g}: {diff.cell(fmt)}, p = {p:.3g}; "
+                    f"IQM {ranking})", p)
+        diff, p = _test(arm, _dio_at(g, runner), claim.metric, rules)
+        return ("holds", f"α = {claim.alpha:g} − runner-up α = {runner:g}: {diff.cell(fmt)}, "
+                f"p = {p:.3g} (IQM {ranking})", p)
+    others = [a for a in order if a != claim.alpha]
+    tests = {a: _test(arm, _dio_at(g, a), claim.metric, rules) for a in others}
+    beaten_by = [a for a in others if not _improves(claim, tests[a][0])]
+    if not beaten_by:
+        worst = max(others, key=lambda a: tests[a][1])
+        diff, p = tests[worst]
+        return ("holds", f"α = {claim.alpha:g} goes further than each of the {len(others)} "
+                f"other α; the weakest: α = {claim.alpha:g} − α = {worst:g}: {diff.cell(fmt)}, "
+                f"p = {p:.3g} (the largest of the {len(others)} p; IQM {ranking})", p)
+    best = min(beaten_by, key=lambda a: tests[a][1])
+    diff, p = tests[best]
+    return ("contradicted", f"α = {best:g} goes further than α = {claim.alpha:g} "
+            f"(α = {claim.alpha:g} − α = {best:g}: {diff.cell(fmt)}, p = {p:.3g} × "
+            f"{len(others)} alternatives; IQM {ranking})", stats.bonferroni(p, len(others)))
 
 
 _DECIDE = {"algorithm": _decide_algorithm, "vs_none": _decide_vs_none,
            "extreme": _decide_extreme}
 
 
-def _decide(claim: Claim, df: pd.DataFrame) -> Verdict:
+def _decide(claim: Claim, df: pd.DataFrame, rules: dict) -> Verdict:
     """(verdict before correction, the deciding number, its raw p) of one claim."""
     g = _ppo(df, claim.density, claim.algo)
     if claim.kind != "algorithm" and (_dio_at(g, claim.alpha).empty
                                       or _dio_at(g, 0.0).empty):
         return "no data yet", f"α = {claim.alpha:g} or α = 0 not run at this density", np.nan
-    return _DECIDE[claim.kind](claim, g)
+    return _DECIDE[claim.kind](claim, g, rules)
 
 
-def verdicts(df: pd.DataFrame) -> pd.DataFrame:
+def verdicts(df: pd.DataFrame, version: int | None = None) -> pd.DataFrame:
     """One row per claim: verdict, the number that decides it, raw and Holm p (across the
-    claims). A direction that is not significant after correction is "not decided"."""
-    rows = [(c.text, *_decide(c, df)) for c in CLAIMS]
+    claims), and whether a decided verdict is confirmatory, under the analysis plan's rules at
+    ``version`` (default: in force). A direction that is not significant after correction is
+    "not decided"."""
+    rules = plan().rules("paper", version)
+    rows = [(c, *_decide(c, df, rules)) for c in CLAIMS]
     holm = stats.holm([r[3] for r in rows])
     out = []
-    for (text, verdict, number, p), ph in zip(rows, holm):
-        if verdict in ("holds", "contradicted") and not ph < ALPHA:
+    for (claim, verdict, number, p), ph in zip(rows, holm):
+        label = ""
+        if verdict in ("holds", "contradicted") and not ph < float(rules["level"]):
             verdict = f"not decided (leans: {'holds' if verdict == 'holds' else 'contradicted'})"
-        out.append({"claim": text, "verdict": verdict, "number": number, "p": p, "p_holm": ph})
+        elif verdict in ("holds", "contradicted"):
+            rows_used = _ppo(df, claim.density, claim.algo)
+            label = plan().label("paper", rows_used.get("started", pd.Series(dtype=str)))
+        out.append({"claim": claim.text, "verdict": verdict, "number": number, "p": p,
+                    "p_holm": ph, "label": label})
     return pd.DataFrame(out)
+
+
+def _rules_changed(previous: int) -> str:
+    """The paper rules that differ between plan ``previous`` and the plan in force."""
+    then, now = plan().rules("paper", previous), plan().rules("paper")
+    return ", ".join(f"{k}: {then[k]} → {now[k]}" for k in now if then.get(k) != now[k])
 
 
 def _mean_sd(values: pd.Series, fmt: str) -> str:
@@ -286,20 +331,41 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
         parts += [f"### Table {1 if density == 0.05 else 2}: {word} ({density:.0%} obstacles), "
                   "PPO", "", paper_format(df, density), ""]
     v = verdicts(df)
+    previous = plan().changed("paper").version - 1
+    before = verdicts(df, previous) if previous >= 1 else None
     parts += ["## The paper's claims (§7) on our data", "",
-              "Each claim is tested on paired seeds (Wilcoxon signed-rank), Holm-corrected "
+              f"Decided under the analysis plan {plan().cite('../leaderboards/analysis-plan.md')}"
+              ". Each claim is tested on paired seeds (Wilcoxon signed-rank), Holm-corrected "
               "across the claims; \"not decided\" means the data do not separate the arms at "
-              "p < 0.05 after correction, whichever way they lean. \"DIO works with any RL "
+              "p < 0.05 after correction, whichever way they lean; a direction is read from the "
+              "Hodges–Lehmann shift [exact 95% CI]. \"α = X is the most/least …\" is tested "
+              "against every other α of the paper: it holds only if α = X goes the claimed way "
+              "against each of them (the largest of their p), and it is contradicted when "
+              "another α goes further (that α's p times the number of alternatives it was "
+              "picked from). \"DIO works with any RL "
               "algorithm\" takes the paper's conclusion at its word, fewer crashes in training "
               "and better policies: at some β, both fewer training failures and a higher "
               "deployment success than `none` (the larger of the two p, times the β tried); "
-              "it is contradicted when every β fails one of the two.", "",
-              "| claim | verdict | the number that decides it | p | p (Holm) |",
-              "|---|---|---|---|---|"]
-    for _, r in v.iterrows():
+              "it is contradicted when every β fails one of the two. "
+              + plan().legend("paper"), ""]
+    head = "| claim | verdict | the number that decides it | p | p (Holm) |"
+    if before is not None:
+        head += f" verdict under plan v{previous} |"
+    parts += [head, "|---|---|---|---|---|" + ("---|" if before is not None else "")]
+    for i, r in v.iterrows():
         p = "–" if np.isnan(r["p"]) else f"{r['p']:.3g}"
         ph = "–" if np.isnan(r["p_holm"]) else f"{r['p_holm']:.3g}"
-        parts.append(f"| {r['claim']} | **{r['verdict']}** | {r['number']} | {p} | {ph} |")
+        verdict = f"**{r['verdict']}**" + (f" ({r['label']})" if r["label"] else "")
+        line = f"| {r['claim']} | {verdict} | {r['number']} | {p} | {ph} |"
+        if before is not None:
+            line += f" {before.loc[i, 'verdict']} |"
+        parts.append(line)
+    if before is not None:
+        changed = [r["claim"] for i, r in v.iterrows()
+                   if r["verdict"] != before.loc[i, "verdict"]]
+        parts += ["", f"Against plan v{previous}'s rules "
+                  f"({_rules_changed(previous)}), {len(changed)} of the {len(v)} verdicts "
+                  "change" + (": " + "; ".join(changed) if changed else "") + "."]
     parts += ["", "## What the paper lacked: seeds, intervals, outcomes, controls", "", LEGEND, ""]
     for density, word in DENSITIES.items():
         for algo in ("ppo", "a2c", "dqn"):

@@ -9,8 +9,16 @@ pandas 3, so the same estimators come from scipy:
   with its bootstrap CI over seed pairs (the same mean and CI draw the figures' bands);
 - the probability of improvement P(X > Y) + P(X = Y)/2 (Mann–Whitney), with a CI from
   resampling seed pairs;
-- p-values from the Wilcoxon signed-rank test on the pairs, Holm-corrected within a family;
-  for a yes/no outcome per seed (a seed learns the task or not), the exact McNemar test.
+- p-values from the Wilcoxon signed-rank test on the pairs, Holm-corrected within a family,
+  and the estimate that test is about: the Hodges–Lehmann median of the Walsh averages with
+  its exact signed-rank confidence interval; for a yes/no outcome per seed (a seed learns the
+  task or not), the exact McNemar test;
+- the resolution of a test: the smallest effect it detects with the plan's power, and the
+  paired seeds an effect of a given size needs (the paired t-test's noncentral distribution,
+  scaled by the signed-rank test's asymptotic relative efficiency 3/π).
+
+The level, the power and the estimand a direction is read from are the analysis plan's
+(``dio_bench/experiments/analysis-plan.yml``).
 
 Values are sorted (or pairs ordered by seed) before resampling and the random state is fixed,
 so the same trials give the same table in whatever order they finished.
@@ -23,12 +31,19 @@ from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
-from scipy import stats
+from scipy import optimize, stats
+
+from dio_bench.experiments.analysis import plan
 
 REPS = 2000
 SEED = 20221214
-#: the significance level every decision in the reports uses
-ALPHA = 0.05
+#: the significance level every decision of the leaderboards uses (the analysis plan's)
+ALPHA = float(plan().rules("leaderboard")["level"])
+#: the power detectable effects and seeds needed are quoted at (the analysis plan's)
+POWER = float(plan().rules("leaderboard")["power"])
+#: the signed-rank test's asymptotic relative efficiency against the t-test (normal data): it
+#: needs about 1/ARE times the pairs for the same power
+ARE = 3 / np.pi
 
 
 @dataclass(frozen=True)
@@ -46,6 +61,8 @@ class Estimate:
             return "–"
         if self.n == 1:
             return fmt.format(self.point) + " (n=1)"
+        if np.isnan(self.low) or np.isnan(self.high):
+            return f"{fmt.format(self.point)} (n={self.n}: too few for a 95% interval)"
         return f"{fmt.format(self.point)} [{fmt.format(self.low)}, {fmt.format(self.high)}] n={self.n}"
 
 
@@ -92,11 +109,16 @@ def iqm(values) -> Estimate:
     return Estimate(point, lo, hi, int(x.size))
 
 
+def paired_seeds(x: dict[int, float], y: dict[int, float]) -> list[int]:
+    """The seeds at which both arms have a finite value, in order."""
+    return sorted(s for s in set(x) & set(y)
+                  if x[s] is not None and y[s] is not None
+                  and np.isfinite(x[s]) and np.isfinite(y[s]))
+
+
 def pairs(x: dict[int, float], y: dict[int, float]) -> tuple[np.ndarray, np.ndarray]:
     """The values of two arms at the seeds both have (finite), ordered by seed."""
-    seeds = sorted(s for s in set(x) & set(y)
-                   if x[s] is not None and y[s] is not None
-                   and np.isfinite(x[s]) and np.isfinite(y[s]))
+    seeds = paired_seeds(x, y)
     return (np.array([x[s] for s in seeds], dtype=float),
             np.array([y[s] for s in seeds], dtype=float))
 
@@ -157,6 +179,16 @@ TIE_DIGITS = 12
 EXACT_UP_TO = 50
 
 
+def _subset_sums(weights: np.ndarray) -> np.ndarray:
+    """How many subsets of the positive integer ``weights`` have each sum 0 … sum(weights):
+    the signed-rank null distribution, each weight's sign being + or − with equal chance."""
+    counts = np.zeros(int(np.sum(weights)) + 1)
+    counts[0] = 1.0
+    for w in weights:
+        counts[w:] += counts[:-w].copy()
+    return counts
+
+
 def _rounded(d: np.ndarray) -> np.ndarray:
     return np.array([float(f"{v:.{TIE_DIGITS}g}") for v in d], dtype=float)
 
@@ -173,10 +205,7 @@ def exact_signed_rank_p(d: np.ndarray) -> float:
     if weights.size == 0:
         return 1.0
     observed = int(weights[d[d != 0] > 0].sum())
-    counts = np.zeros(int(weights.sum()) + 1)
-    counts[0] = 1.0
-    for w in weights:  # the distribution of the sum of a random subset of the weights
-        counts[w:] += counts[:-w].copy()
+    counts = _subset_sums(weights)
     total = counts.sum()
     upper, lower = counts[observed:].sum() / total, counts[:observed + 1].sum() / total
     return float(min(1.0, 2 * min(upper, lower)))
@@ -209,9 +238,99 @@ def exact_mcnemar(a: np.ndarray, b: np.ndarray) -> tuple[int, int, float]:
 
 
 def smallest_p(n: int) -> float:
-    """The smallest two-sided signed-rank p that ``n`` pairs can give (all differences of one
-    sign): below ``alpha`` only from this many pairs on, whatever the effect."""
-    return 2.0 / 2.0**n
+    """The smallest two-sided signed-rank p that ``n`` non-zero paired differences can give
+    (all of one sign): below ``alpha`` only from this many pairs on, whatever the effect.
+    Differences of zero do not count: their half ranks fall on both sides under every sign
+    flip, so ``n`` pairs of which ``z`` tie reach at best ``smallest_p(n - z)``."""
+    return min(1.0, 2.0 / 2.0**n)
+
+
+def nonzero(a: np.ndarray, b: np.ndarray) -> int:
+    """How many pairs differ (to :data:`TIE_DIGITS` significant digits): the pairs that
+    count towards :func:`smallest_p`."""
+    d = _rounded(np.asarray(a, dtype=float) - np.asarray(b, dtype=float))
+    return int(np.count_nonzero(d))
+
+
+
+
+def hodges_lehmann(a: np.ndarray, b: np.ndarray, confidence: float = 0.95) -> Estimate:
+    """The Hodges–Lehmann estimate of the paired shift a − b: the median of the Walsh averages
+    (d_i + d_j)/2, i <= j, of the differences, the estimate the signed-rank test is about.
+
+    Its interval is the exact one that inverts the signed-rank test: the (c+1)-th smallest and
+    largest Walsh averages, c the largest rank sum whose one-sided null probability is at most
+    (1 − confidence)/2 (ties ignored, as the textbook interval does; it then covers at least
+    ``confidence``). Below 6 pairs no such c exists at 95% (2/2^5 > 0.05): the bounds are NaN
+    and the cell says the sample is too small, rather than showing an interval that is not one.
+    """
+    d = np.asarray(a, dtype=float) - np.asarray(b, dtype=float)
+    n = d.size
+    if n == 0:
+        return NONE
+    i, j = np.triu_indices(n)
+    walsh = np.sort((d[i] + d[j]) / 2)
+    point = float(np.median(walsh))
+    if n == 1:
+        return Estimate(point, point, point, 1)
+    counts = _subset_sums(np.arange(1, n + 1))  # untied ranks
+    below = np.cumsum(counts) / counts.sum()  # P(T+ <= t)
+    c = int(np.searchsorted(below, (1 - confidence) / 2, side="right")) - 1
+    if c < 0:
+        return Estimate(point, np.nan, np.nan, n)
+    return Estimate(point, float(walsh[c]), float(walsh[walsh.size - 1 - c]), n)
+
+
+def _t_power(n: int, effect: float, level: float) -> float:
+    """Power of the two-sided paired t-test of ``n`` pairs at ``level`` for a standardised
+    effect (shift / sd of the differences)."""
+    df = n - 1
+    crit = stats.t.ppf(1 - level / 2, df)
+    nc = effect * np.sqrt(n)
+    power = float(stats.nct.sf(crit, df, nc) + stats.nct.cdf(-crit, df, nc))
+    return 1.0 if np.isnan(power) else power  # scipy's nct gives NaN far out, where power ~ 1
+
+
+def detectable(n: int, sd: float, tests: int = 1, level: float = ALPHA,
+               power: float = POWER) -> float:
+    """The smallest shift that ``n`` paired seeds detect with ``power`` in a Holm family of
+    ``tests`` tests, at its strictest step (level / tests), for differences of standard
+    deviation ``sd``: the paired t-test's, divided by √ARE for the signed-rank test. Infinite
+    where no p of ``n`` pairs can fall below that level, whatever the effect; NaN where the
+    spread is unknown (fewer than 2 pairs)."""
+    strict = level / tests
+    if n < 2 or not np.isfinite(sd):
+        return np.nan
+    if smallest_p(n) >= strict:
+        return np.inf
+    if sd == 0:
+        return 0.0
+    effect = optimize.brentq(lambda e: _t_power(n, e, strict) - power, 1e-9, 1e3)
+    return float(effect * sd / np.sqrt(ARE))
+
+
+#: the most seeds :func:`seeds_needed` looks for (beyond, it says "more than")
+MAX_SEEDS = 1000
+
+
+def seeds_needed(shift: float, sd: float, tests: int = 1, level: float = ALPHA,
+                 power: float = POWER) -> int | None:
+    """The paired seeds that detect a shift of ``shift`` with ``power`` (same family and
+    scaling as :func:`detectable`); None where no number up to :data:`MAX_SEEDS` does (or
+    the shift is zero)."""
+    if not (np.isfinite(shift) and np.isfinite(sd)) or shift == 0:
+        return None
+    strict = level / tests
+    n = 2
+    while smallest_p(n) >= strict:
+        n += 1
+    if sd == 0:
+        return n
+    effect = abs(shift) * np.sqrt(ARE) / sd
+    for m in range(n, MAX_SEEDS + 1):
+        if _t_power(m, effect, strict) >= power:
+            return m
+    return None
 
 
 def bonferroni(p: float, tests: int) -> float:
@@ -227,21 +346,25 @@ def holm_floor(n: int, tests: int = 1) -> float:
     return bonferroni(smallest_p(n), tests)
 
 
-def undecidable(n: int, tests: int = 1, alpha: float = ALPHA) -> str:
-    """Why no test of ``n`` pairs among ``tests`` Holm-corrected ones can reach ``alpha`` ('' when
-    one can): Holm multiplies the family's smallest p by ``tests``, and that p is at best
-    :func:`smallest_p`. Names whichever floor blocks, raw before corrected, rather than letting
-    "not separated" read as "no effect"."""
-    floor = holm_floor(n, tests)
+def undecidable(n: int, tests: int = 1, alpha: float = ALPHA, zeros: int = 0) -> str:
+    """Why no test of ``n`` pairs (``zeros`` of them equal) among ``tests`` Holm-corrected ones
+    can reach ``alpha`` ('' when one can): Holm multiplies the family's smallest p by
+    ``tests``, and that p is at best :func:`smallest_p` of the pairs that differ. Names
+    whichever floor blocks, raw before corrected, rather than letting "not separated" read as
+    "no effect"."""
+    floor = holm_floor(n - zeros, tests)
     if floor < alpha:
         return ""
-    raw = smallest_p(n)
+    if zeros == n:
+        return f"all {n} paired seeds are equal: no signed-rank test can separate the arms"
+    raw = smallest_p(n - zeros)
+    seeds = f"{n} paired seeds" + (f" ({zeros} of them equal)" if zeros else "")
     if raw >= alpha:
         # Too few pairs for even one uncorrected test: the raw floor is the number that
         # blocks, and Holm's (often capped at 1) would hide it.
         before = f" even before Holm's correction for {tests} tests" if tests > 1 else ""
-        return f"with {n} paired seeds no signed-rank p falls below {raw:.3g}{before}"
-    return (f"with {n} paired seeds and {tests} tests no Holm-corrected signed-rank p falls "
+        return f"with {seeds} no signed-rank p falls below {raw:.3g}{before}"
+    return (f"with {seeds} and {tests} tests no Holm-corrected signed-rank p falls "
             f"below {floor:.3g}")
 
 

@@ -1,0 +1,77 @@
+# dio-bench's analysis plan: how the leaderboards and paper/REPORT.md decide what the trials
+# show, fixed before the runs it decides. Read by dio_bench/experiments/analysis.py.
+#
+# A change to how something is decided is a new version appended below, never an edit of an
+# old one: each version names when it was fixed, why, and the rules it sets (the first sets
+# every rule; a later one only what it changes). A finding is *confirmatory* when every row it
+# uses started after the rules that decide it were last changed, else *exploratory*; the pages
+# label each decided finding so. `leaderboards/analysis-plan.md` shows every version, and what
+# the change of families in version 2 decides on today's rows.
+#
+# Rules per experiment of experiments.yml:
+#   leaderboard  metrics     the export columns compared against each baseline
+#                baselines   the arms every other arm is compared with (penalty: at the same weight)
+#                test        the paired test (signed-rank: Wilcoxon's, two-sided, pairs by seed)
+#                correction  the multiple-comparison correction (holm)
+#                families    the comparison columns one Holm family shares ([] = the whole section)
+#                level       the significance level of every decision
+#                estimand    what a difference's direction and estimate are read from
+#                            (mean: the paired mean; hodges-lehmann: the median of the Walsh
+#                            averages, the estimate the signed-rank test is about)
+#                headline    the weight an arm with a weight axis is shown at in one-cell summaries
+#                            (beta; a shield at its method's default threshold tau)
+#                power       the power the detectable effects and seeds needed are quoted at
+#   paper        extreme     how "alpha = X is the most/least ..." is decided (runner-up: against
+#                            the second most extreme alpha; every-alternative: an intersection-union
+#                            test against every other alpha, and "is not" corrected for the choice
+#                            of the alternative that beats it)
+#                correction  across the claims; level; estimand: as above
+#                learns      a seed learns when its deployment success is at least this
+versions:
+  - version: 1
+    fixed: "2026-12-14T23:10:27+00:00"
+    commit: 6a2f58a
+    why: the protocol's first leaderboards and report
+    set:
+      leaderboard:
+        metrics: [train_failure, deploy_success]
+        baselines: [none, penalty]
+        test: signed-rank
+        correction: holm
+        families: []
+        level: 0.05
+        estimand: mean
+        headline: {beta: 1}
+        power: 0.8
+      paper:
+        extreme: runner-up
+        correction: holm
+        level: 0.05
+        estimand: mean
+        learns: 0.5
+
+  - version: 2
+    fixed: "2026-12-18T15:53:11+00:00"
+    commit: c04b3e7
+    why: >-
+      one Holm family per baseline and metric instead of one per page section: a page-wide
+      family let the number of arms on a page decide what could be decided (crossing's 30 tests
+      left 10 seeds no corrected p below 0.0586). Changed after crossing-intermediate, the 8x8
+      rooms, highway and gridworld-large had been run and looked at.
+    set:
+      leaderboard:
+        families: [baseline, metric]
+
+  - version: 3
+    fixed: "2026-12-21T09:23:00+00:00"
+    why: >-
+      claims tested as stated and one estimand per comparison (the statistics issue): a
+      direction is read from the Hodges-Lehmann estimate the signed-rank test is about, not from
+      the mean; "alpha = X is the most ..." is tested against every other alpha. Fixed after
+      every row committed on this date had been seen.
+    set:
+      leaderboard:
+        estimand: hodges-lehmann
+      paper:
+        extreme: every-alternative
+        estimand: hodges-lehmann
