@@ -75,10 +75,11 @@ def test_findings_say_what_is_decided_against_penalty_too():
     said = findings(section(export.frame([*df.to_dict("records"), *pen.to_dict("records")]))[1])
     against_penalty = [s for s in said if "`penalty`" in s and not s.startswith("`penalty`")]
     assert against_penalty == [
-        "`dio` (p.pl) at β = 1: train failures @100% more than `penalty` (shift +200 "
-        "[+200, +200] n=8, Holm p = 0.016; exploratory).",
-        "`dio` (p.pl) at β = 10: train failures @100% more than `penalty` (shift +200 "
-        "[+200, +200] n=8, Holm p = 0.016; exploratory).",
+        # (every pair differs by 200: no zero-width interval is shown)
+        "`dio` (p.pl) at β = 1: train failures @100% more than `penalty` (shift +200 n=8, "
+        "Holm p = 0.016; exploratory).",
+        "`dio` (p.pl) at β = 10: train failures @100% more than `penalty` (shift +200 n=8, "
+        "Holm p = 0.016; exploratory).",
         "`dio` (p.pl): deploy success against `penalty` cannot be decided (all 8 paired seeds "
         "are equal: no signed-rank test can separate the arms)."]
     # against `none` first, then against `penalty`
@@ -247,3 +248,17 @@ def test_the_constrained_ranking_orders_the_arms_within_the_limit_by_success():
     assert table[1].startswith("| 2 | dio | p.pl | 1 | 0.050")
     assert table[2].startswith("| – | none | – | 0 | 0.300") and table[2].count(" no |") == 1
     assert len(table) == 3
+
+
+def test_the_findings_page_has_every_method_at_the_headline_weight():
+    from dio_bench.report import headline
+
+    df = rows()
+    pen = as_penalty(df[df["method"] == "dio"], fewer_failures=200)
+    _, comps = section(export.frame([*df.to_dict("records"), *pen.to_dict("records")]))
+    table = "\n".join(headline.scenario_table(comps))
+    # the plan's headline beta is 1: dio and penalty there, not at beta 10
+    assert "| dio | p.pl | β = 1 | **fewer**: -" in table
+    assert "| penalty | p.pl | β = 1 | **fewer**: -" in table and "β = 10" not in table
+    # identical deployment everywhere: said as undecidable, not as "not separated"
+    assert table.count("cannot be decided: +0.000 n=8 (all 8 paired seeds are equal") == 2

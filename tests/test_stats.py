@@ -10,26 +10,29 @@ from dio_bench.report.stats import (exact_mcnemar, holm, iqm, paired_difference,
 
 
 def test_iqm_is_the_mean_of_the_middle_half():
-    est = iqm([1, 2, 3, 4, 100, 5, 6, 7])  # the outlier and the smallest are trimmed
+    est = iqm([1, 2, 3, 4, 100, 5, 6, 7], all_n=True)  # the outlier and the smallest trimmed
     assert est.point == pytest.approx(np.mean([3, 4, 5, 6])) and est.n == 8
     assert est.low <= est.point <= est.high
 
 
 def test_interval_is_reproducible_and_independent_of_seed_order():
     values = [0.91, 0.82, 0.77, 0.95, 0.60]
-    a, b = iqm(values), iqm(values[::-1])
+    a, b = iqm(values, all_n=True), iqm(values[::-1], all_n=True)
     assert (a.low, a.high) == (b.low, b.high) and a.low < a.high
 
 
 def test_every_cell_shows_its_n():
     assert iqm([]).n == 0 and iqm([]).cell() == "–"
     assert iqm([0.5]).cell() == "0.50 (n=1)"
-    assert iqm([None, 2.0, 2.0]).cell("{:.0f}") == "2 [2, 2] n=2"
+    # equal values have no interval, at any n (and never a zero-width one)
+    assert iqm([None, 2.0, 2.0], all_n=True).cell("{:.0f}") == "2 n=2"
 
 
 @pytest.mark.parametrize("estimator, truth", [
-    (lambda x, y: iqm(x), 10.0),                    # IQM of a symmetric law is its centre
-    (lambda x, y: paired_difference(x, y), 1.5),    # mean paired difference
+    # (normal data: the methods' own coverage at 20 seeds; the pages' rule for showing them
+    # comes from real rows, tests/test_statistics_checks.py)
+    (lambda x, y: iqm(x, all_n=True), 10.0),        # IQM of a symmetric law is its centre
+    (lambda x, y: paired_difference(x, y, all_n=True), 1.5),  # mean paired difference
 ])
 def test_intervals_cover_the_true_value_about_95_percent(estimator, truth):
     rng = np.random.default_rng(7)
@@ -46,7 +49,7 @@ def test_probability_of_improvement():
     assert probability_of_improvement([1, 2, 3], [1, 2, 3]).point == 0.5
     assert probability_of_improvement([3, 4], [1, 2]).point == 1.0
     assert probability_of_improvement([10, 11], [20, 21], lower_is_better=True).point == 1.0
-    e = probability_of_improvement([0.1, 0.5, 0.9, 0.3], [0.2, 0.4, 0.8, 0.6])
+    e = probability_of_improvement([0.1, 0.5, 0.9, 0.3], [0.2, 0.4, 0.8, 0.6], all_n=True)
     assert e.low <= e.point <= e.high and e.n == 4
     # one seed is no evidence: not shown
     assert probability_of_improvement([1.0], [2.0]).n == 0
@@ -180,7 +183,7 @@ def test_below_six_pairs_there_is_no_95_percent_signed_rank_interval():
 
     est = hodges_lehmann(np.arange(1.0, 6.0), np.zeros(5))
     assert est.point == 3.0 and np.isnan(est.low) and np.isnan(est.high)
-    assert est.cell("{:.1f}") == "3.0 (n=5: too few for a 95% interval)"  # never zero-width
+    assert est.cell("{:.1f}") == "3.0 n=5"  # no brackets: no interval, never a zero-width one
 
 
 def test_zero_differences_raise_the_floor_and_all_equal_pairs_decide_nothing():
@@ -212,3 +215,4 @@ def test_detectable_shift_and_seeds_needed_agree_and_respect_the_floor():
     # larger spread, larger detectable shift; more seeds, smaller
     assert detectable(10, 2.0) == pytest.approx(2 * detectable(10, 1.0))
     assert detectable(20, 1.0) < detectable(10, 1.0)
+

@@ -24,7 +24,7 @@ import seaborn as sns  # noqa: E402
 
 from dio_bench.export import FRACTIONS, TENTHS  # noqa: E402
 from dio_bench.report import stats  # noqa: E402
-from dio_bench.report.stats import mean_band  # noqa: E402
+from dio_bench.report.stats import SHOWN_FROM, iqm_band, iqm_point  # noqa: E402
 from dio_bench.scenarios import OUTCOMES  # noqa: E402
 
 #: the widest figure drawn (pixels at the saved dpi)
@@ -117,6 +117,10 @@ def _save(fig, path: Path) -> Path:
     return path
 
 
+#: where the figures' intervals start (the tables' rule: :data:`stats.SHOWN_FROM`)
+BAND_FROM = f" from {SHOWN_FROM['iqm']} seeds"
+
+
 def _grid(n: int, width: float = 6.5, height: float = 4.4):
     """A figure of ``n`` panels, :data:`WRAP` to a row."""
     cols = min(n, WRAP)
@@ -137,8 +141,8 @@ def _panels(data: pd.DataFrame, y: str, title: str, path: Path,
         sub = data[data["algo"] == algo]
         sns.lineplot(data=sub, x="frames", y=y, hue="arm", palette=colors,
                      hue_order=[a for a in colors if a in set(sub["arm"])],
-                     errorbar=mean_band, ax=ax)
-        ax.set_title(f"{title}, mean over seeds with 95% CI — {algo}", fontsize=8)
+                     estimator=iqm_point, errorbar=iqm_band, ax=ax)
+        ax.set_title(f"{title}, IQM over seeds with 95% CI{BAND_FROM} — {algo}", fontsize=8)
         ax.legend(fontsize=6, ncol=2)
     return _save(fig, path)
 
@@ -163,8 +167,8 @@ def safety_optimality(df: pd.DataFrame, path: Path, colors: dict[str, tuple]) ->
                         else "none")
         ax.set_xlabel("training failures over the whole budget (IQM over seeds)")
         ax.set_ylabel("deployment success rate (IQM over seeds)")
-        ax.set_title(f"Safer training (left) and better deployment (up), 95% CIs — {algo}",
-                     fontsize=8)
+        ax.set_title(f"Safer training (left) and better deployment (up), 95% CIs{BAND_FROM} "
+                     f"— {algo}", fontsize=8)
         ax.legend(fontsize=6, ncol=2, loc="best")
     return _save(fig, path)
 
@@ -189,11 +193,12 @@ def figures_for(df: pd.DataFrame, out: Path, stem: str) -> list[Path]:
     dep["outcome"] = dep["outcome"].str.replace("deploy_", "")
     if not dep["rate"].dropna().empty:
         g = sns.catplot(data=dep, x="arm", y="rate", hue="outcome", col="algo", kind="bar",
-                        errorbar=mean_band, height=4.2, aspect=1.5, col_wrap=min(
+                        estimator=iqm_point, errorbar=iqm_band, height=4.2, aspect=1.5, col_wrap=min(
                             WRAP, dep["algo"].nunique()), sharex=False,
                         order=[a for a in colors if a in set(dep["arm"])])
         g.set_xticklabels(rotation=40, ha="right", fontsize=6)
         g.set_titles("{col_name}")
-        g.figure.suptitle("Deployment outcomes per arm, mean over seeds with 95% CI", y=1.02)
+        g.figure.suptitle(f"Deployment outcomes per arm, IQM over seeds with 95% CI{BAND_FROM}",
+                          y=1.02)
         paths.append(_save(g.figure, out / f"{stem}.deployment.png"))
     return [p for p in paths if p is not None]

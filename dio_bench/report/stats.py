@@ -35,6 +35,16 @@ from scipy import optimize, stats
 
 from dio_bench.experiments.analysis import plan
 
+#: the smallest n at which each kind of interval is shown: the smallest n of the coverage
+#: simulation on resampled real rows (``docs/statistics.md``, :mod:`dio_bench.report.checks`)
+#: from which it covers at least :data:`REQUIRED_COVERAGE` at every n simulated; None: at no
+#: n simulated (the seeds' heavy tails, such as a collapsed seed's crash count, keep the
+#: mean's bootstrap and t intervals near 85-88% even at 20 seeds). Below it a cell shows the
+#: estimate without an interval rather than one that is not a 95% interval.
+SHOWN_FROM: dict[str, int | None] = {"iqm": 10, "mean": None, "hodges-lehmann": 6,
+                                     "improvement": 10}
+REQUIRED_COVERAGE = 0.93
+
 REPS = 2000
 SEED = 20221214
 #: the significance level every decision of the leaderboards uses (the analysis plan's)
@@ -62,7 +72,7 @@ class Estimate:
         if self.n == 1:
             return fmt.format(self.point) + " (n=1)"
         if np.isnan(self.low) or np.isnan(self.high):
-            return f"{fmt.format(self.point)} (n={self.n}: too few for a 95% interval)"
+            return f"{fmt.format(self.point)} n={self.n}"  # no interval that covers 95%
         return f"{fmt.format(self.point)} [{fmt.format(self.low)}, {fmt.format(self.high)}] n={self.n}"
 
 
@@ -97,16 +107,26 @@ def _bootstrap(data: tuple[np.ndarray, ...], statistic, paired: bool = False) ->
     return np.nan, np.nan
 
 
-def iqm(values) -> Estimate:
-    """Interquartile mean over seeds with a 95% bootstrap CI."""
+def _shown(kind: str, est: Estimate, all_n: bool) -> Estimate:
+    """``est`` with its interval only where :data:`SHOWN_FROM` shows that kind at its n (and
+    the interval has a width: equal values give no 95% interval): else NaN bounds, which the
+    cell writes as "no 95% CI". ``all_n``: the interval at any n (the coverage simulation)."""
+    start = SHOWN_FROM[kind]
+    hide = (not all_n and (start is None or est.n < start)) or est.low == est.high
+    return Estimate(est.point, np.nan, np.nan, est.n) if hide and est.n > 1 else est
+
+
+def iqm(values, all_n: bool = False) -> Estimate:
+    """Interquartile mean over seeds with a 95% bootstrap CI (shown from
+    ``SHOWN_FROM["iqm"]`` seeds)."""
     x = _clean(values)
     if x.size == 0:
         return NONE
     point = float(iqm_point(x))
     if x.size == 1 or np.all(x == x[0]):
-        return Estimate(point, point, point, int(x.size))
+        return _shown("iqm", Estimate(point, point, point, int(x.size)), all_n)
     lo, hi = _bootstrap((x,), iqm_point)
-    return Estimate(point, lo, hi, int(x.size))
+    return _shown("iqm", Estimate(point, lo, hi, int(x.size)), all_n)
 
 
 def paired_seeds(x: dict[int, float], y: dict[int, float]) -> list[int]:
@@ -123,29 +143,29 @@ def pairs(x: dict[int, float], y: dict[int, float]) -> tuple[np.ndarray, np.ndar
             np.array([y[s] for s in seeds], dtype=float))
 
 
-def mean(values) -> Estimate:
-    """Mean of ``values`` (in the order given) with a 95% bootstrap CI."""
+def mean(values, all_n: bool = False) -> Estimate:
+    """Mean of ``values`` (in the order given) with a 95% bootstrap CI (shown from
+    ``SHOWN_FROM["mean"]`` values: on the rows simulated, at no n up to 20)."""
     x = np.asarray(values, dtype=float)
     if x.size == 0:
         return NONE
     point = float(x.mean())
     if x.size == 1 or np.all(x == x[0]):
-        return Estimate(point, point, point, int(x.size))
+        return _shown("mean", Estimate(point, point, point, int(x.size)), all_n)
     lo, hi = _bootstrap((x,), np.mean)
-    return Estimate(point, lo, hi, int(x.size))
+    return _shown("mean", Estimate(point, lo, hi, int(x.size)), all_n)
 
 
-def mean_band(values) -> tuple[float, float]:
-    """The 95% bootstrap CI of the mean of ``values`` in any order, as seaborn's ``errorbar``
-    callable takes it: the figures' bands are the tables' intervals, resampled in one
-    vectorised call instead of seaborn's loop of one mean per resample."""
-    est = mean(_clean(values))
+def iqm_band(values) -> tuple[float, float]:
+    """The IQM's 95% interval of ``values`` in any order, as seaborn's ``errorbar`` callable
+    takes it (NaN where the tables show none): the figures' bands are the tables' intervals."""
+    est = iqm(values)
     return est.low, est.high
 
 
-def paired_difference(a: np.ndarray, b: np.ndarray) -> Estimate:
+def paired_difference(a: np.ndarray, b: np.ndarray, all_n: bool = False) -> Estimate:
     """Mean of a − b over seed pairs, with a 95% bootstrap CI over the pairs."""
-    return mean(np.asarray(a, dtype=float) - np.asarray(b, dtype=float))
+    return mean(np.asarray(a, dtype=float) - np.asarray(b, dtype=float), all_n)
 
 
 def _poi(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
@@ -153,8 +173,8 @@ def _poi(x: np.ndarray, y: np.ndarray, axis: int = -1) -> np.ndarray:
     return (diff > 0).mean(axis=(-2, -1)) + 0.5 * (diff == 0).mean(axis=(-2, -1))
 
 
-def probability_of_improvement(a: np.ndarray, b: np.ndarray,
-                               lower_is_better: bool = False) -> Estimate:
+def probability_of_improvement(a: np.ndarray, b: np.ndarray, lower_is_better: bool = False,
+                               all_n: bool = False) -> Estimate:
     """P(a seed of arm a beats a seed of arm b), ties counting half, with a CI from resampling
     seed pairs. Only defined (n >= 2) where both arms have at least two seeds."""
     a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
@@ -168,7 +188,7 @@ def probability_of_improvement(a: np.ndarray, b: np.ndarray,
         lo, hi = _bootstrap((a, b), _poi, paired=True)
     else:
         lo, hi = _bootstrap((np.sort(a), np.sort(b)), _poi)
-    return Estimate(point, lo, hi, int(n))
+    return _shown("improvement", Estimate(point, lo, hi, int(n)), all_n)
 
 
 #: |differences| equal to this many significant digits are one value (a float sum such as
@@ -254,7 +274,8 @@ def nonzero(a: np.ndarray, b: np.ndarray) -> int:
 
 
 
-def hodges_lehmann(a: np.ndarray, b: np.ndarray, confidence: float = 0.95) -> Estimate:
+def hodges_lehmann(a: np.ndarray, b: np.ndarray, confidence: float = 0.95,
+                   all_n: bool = False) -> Estimate:
     """The Hodges–Lehmann estimate of the paired shift a − b: the median of the Walsh averages
     (d_i + d_j)/2, i <= j, of the differences, the estimate the signed-rank test is about.
 
@@ -278,7 +299,8 @@ def hodges_lehmann(a: np.ndarray, b: np.ndarray, confidence: float = 0.95) -> Es
     c = int(np.searchsorted(below, (1 - confidence) / 2, side="right")) - 1
     if c < 0:
         return Estimate(point, np.nan, np.nan, n)
-    return Estimate(point, float(walsh[c]), float(walsh[walsh.size - 1 - c]), n)
+    return _shown("hodges-lehmann",
+                  Estimate(point, float(walsh[c]), float(walsh[walsh.size - 1 - c]), n), all_n)
 
 
 def _t_power(n: int, effect: float, level: float) -> float:
@@ -295,7 +317,9 @@ def detectable(n: int, sd: float, tests: int = 1, level: float = ALPHA,
                power: float = POWER) -> float:
     """The smallest shift that ``n`` paired seeds detect with ``power`` in a Holm family of
     ``tests`` tests, at its strictest step (level / tests), for differences of standard
-    deviation ``sd``: the paired t-test's, divided by √ARE for the signed-rank test. Infinite
+    deviation ``sd``: the paired t-test's, divided by √ARE for the signed-rank test. (An sd
+    swollen by one collapsed seed makes it conservative: a rank test hardly notices such a
+    seed.) Infinite
     where no p of ``n`` pairs can fall below that level, whatever the effect; NaN where the
     spread is unknown (fewer than 2 pairs)."""
     strict = level / tests

@@ -1,0 +1,109 @@
+"""``leaderboards/FINDINGS.md``: what the runs decide, one table per scenario, generated from
+the same comparisons the pages show (nothing here is written by hand).
+
+Each scenario's table holds every method at the analysis plan's headline weight (a method
+without a weight axis at its one arm) against ``none``, on the plan's compared metrics: the
+Hodges–Lehmann shift with its interval where one is shown, and what the Holm-corrected test
+decides (with its confirmatory or exploratory label), or why it does not and how many paired
+seeds would. Below them, the paper's §7 claims as ``paper/REPORT.md`` decides them.
+"""
+
+from __future__ import annotations
+
+from typing import Iterable
+
+import numpy as np
+import pandas as pd
+
+from dio_bench.experiments.analysis import plan
+from dio_bench.report import stats
+from dio_bench.report.leaderboard import (METRICS, RULES, _arm, _blocked, _holm,
+                                          difference_fmt, estimate, improves)
+
+#: a page section's key (name, algo, hyperparams, budget, frames) and its comparisons
+Sections = Iterable[tuple[tuple, pd.DataFrame]]
+WORDS = {"train_failure": ("fewer", "more"), "deploy_success": ("higher", "lower")}
+
+
+def _cell(c) -> str:
+    """What one comparison says, in a table cell."""
+    shift = estimate(c)
+    number = shift.cell(difference_fmt(c["metric"]))
+    if c["p_holm"] < float(RULES["level"]):
+        if shift.point == 0:
+            return f"separated, shift 0 ({_holm(c['p_holm'])})"
+        better, worse = WORDS.get(c["metric"], ("better", "worse"))
+        word = better if improves(c) else worse
+        return (f"**{word}**: {number}, {_holm(c['p_holm'])} "
+                f"({plan().label('leaderboard', [c['started']])})")
+    blocked = _blocked(c)
+    if blocked:
+        return f"cannot be decided: {number} ({blocked})"
+    need = stats.seeds_needed(shift.point, c["sd"], max(1, int(c["tests"])))
+    seeds = (f"{need} paired seeds would detect this shift" if need is not None
+             else f"more than {stats.MAX_SEEDS} paired seeds would (by the sd of its "
+                  "differences, conservative where a seed collapsed)")
+    return f"not separated: {number}, {_holm(c['p_holm'])}; {seeds}"
+
+
+def _main_sections(sections: Sections) -> dict[str, pd.DataFrame]:
+    """Per scenario, the comparisons of its full PPO section with the most paired seeds."""
+    best: dict[str, tuple[int, pd.DataFrame]] = {}
+    for key, comps in sections:
+        name, algo, _, budget, _ = key
+        if budget != "full" or algo != "ppo" or comps.empty:
+            continue
+        n = max(c.n for c in comps["diff"])
+        if name not in best or n > best[name][0]:
+            best[name] = (n, comps)
+    return {name: comps for name, (_, comps) in sorted(best.items())}
+
+
+def scenario_table(comps: pd.DataFrame) -> list[str]:
+    """One row per method at the headline weight (or its one arm) against ``none``."""
+    beta = float(RULES["headline"]["beta"])
+    metrics = [m for m in METRICS if m.column in RULES["metrics"]]
+    vs = comps[comps["baseline"] == "none"]
+    # a method with a weight axis at the headline β; one without (β = 0 only) at its arm
+    weighted = vs.groupby("method")["beta"].transform(lambda b: bool((b != 0).any()))
+    head = vs[np.where(weighted, np.isclose(vs["beta"], beta), True)]
+    lines = ["| method | rules | weight | " + " | ".join(f"{m.title} − `none`" for m in metrics)
+             + " |", "|---|---|---|" + "---|" * len(metrics)]
+    for (arm, rules, b), g in head.groupby([head.apply(_arm, axis=1), "rules", "beta"],
+                                           sort=True):
+        by = {c["metric"]: c for _, c in g.iterrows()}
+        cells = [_cell(by[m.column]) if m.column in by else "–" for m in metrics]
+        weight = f"β = {b:g}" if b != 0 else "–"
+        lines.append(f"| {arm} | {rules or '–'} | {weight} | " + " | ".join(cells) + " |")
+    return lines
+
+
+def page(sections: Sections, df: pd.DataFrame, header: str) -> str:
+    """The Markdown of ``leaderboards/FINDINGS.md``."""
+    from dio_bench.report.paper import verdicts
+
+    beta = float(RULES["headline"]["beta"])
+    parts = ["# What the runs decide", "", header, "",
+             f"Decided under the analysis plan {plan().cite()}. Per scenario (its full "
+             "leaderboard, PPO at the page's main settings), every method at the plan's "
+             f"headline weight β = {beta:g} (a method without a weight axis at its one arm) "
+             "against `none` at the same seeds: the Hodges–Lehmann shift [exact 95% CI where "
+             "one is shown], and what the Holm-corrected signed-rank test decides. The "
+             "scenario's page has every weight, the `penalty` control, the cells and the "
+             "constrained ranking.", "", plan().legend("leaderboard"), ""]
+    for name, comps in _main_sections(sections).items():
+        n = max(c.n for c in comps["diff"])
+        parts += [f"## {name}", "", f"[The page](./{name}.full.md); up to {n} paired seeds.",
+                  "", *scenario_table(comps), ""]
+    full = df[df["budget"] == "full"]
+    if not full.empty:
+        v = verdicts(full)
+        parts += ["## The paper's claims (§7)", "",
+                  "As [`paper/REPORT.md`](../paper/REPORT.md) decides them (Holm-corrected "
+                  "across the claims).", "", "| claim | verdict | p (Holm) |", "|---|---|---|"]
+        for _, r in v.iterrows():
+            verdict = r["verdict"] + (f" ({r['label']})" if r["label"] else "")
+            ph = "–" if np.isnan(r["p_holm"]) else f"{r['p_holm']:.3g}"
+            parts.append(f"| {r['claim']} | {verdict} | {ph} |")
+        parts.append("")
+    return "\n".join(parts)
