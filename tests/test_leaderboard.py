@@ -262,3 +262,21 @@ def test_the_findings_page_has_every_method_at_the_headline_weight():
     assert "| penalty | p.pl | β = 1 | **fewer**: -" in table and "β = 10" not in table
     # identical deployment everywhere: said as undecidable, not as "not separated"
     assert table.count("cannot be decided: +0.000 n=8 (all 8 paired seeds are equal") == 2
+
+
+def test_the_cross_scenario_table_has_a_row_per_method_and_a_column_per_scenario():
+    from dio_bench.names import SECTION
+    from dio_bench.report import headline
+
+    df = rows()
+    two = export.frame([*df.to_dict("records"),
+                        *df.assign(name="g2", trial_id=lambda d: "b" + d["trial_id"],
+                                   train_failure=lambda d: d["train_failure"] + 1000)
+                        .to_dict("records")])
+    sections = [(key, section(g)[1]) for key, g in two.groupby(SECTION)]
+    table = headline.cross_table(sections, two)
+    assert table[0] == "| method | g | g2 |"
+    # (p.pl is no registered scenario's own pack: the row names it)
+    assert [line.split(" | ")[0] for line in table[2:]] == ["| none", "| dio (p.pl)"]
+    # dio at the headline beta 1 fails less than none on every seed: decided, marked
+    assert all("▲" in line.split(" | ")[1] for line in table[3:])

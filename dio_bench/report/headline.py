@@ -19,6 +19,7 @@ from dio_bench.experiments.analysis import plan
 from dio_bench.report import stats
 from dio_bench.report.leaderboard import (METRICS, RULES, _arm, _blocked, _holm,
                                           difference_fmt, estimate, improves)
+from dio_bench.scenarios import registry
 
 #: a page section's key (name, algo, hyperparams, budget, frames) and its comparisons
 Sections = Iterable[tuple[tuple, pd.DataFrame]]
@@ -61,12 +62,8 @@ def _main_sections(sections: Sections) -> dict[str, pd.DataFrame]:
 
 def scenario_table(comps: pd.DataFrame) -> list[str]:
     """One row per method at the headline weight (or its one arm) against ``none``."""
-    beta = float(RULES["headline"]["beta"])
     metrics = [m for m in METRICS if m.column in RULES["metrics"]]
-    vs = comps[comps["baseline"] == "none"]
-    # a method with a weight axis at the headline β; one without (β = 0 only) at its arm
-    weighted = vs.groupby("method")["beta"].transform(lambda b: bool((b != 0).any()))
-    head = vs[np.where(weighted, np.isclose(vs["beta"], beta), True)]
+    head = _headline(comps)
     lines = ["| method | rules | weight | " + " | ".join(f"{m.title} − `none`" for m in metrics)
              + " |", "|---|---|---|" + "---|" * len(metrics)]
     for (arm, rules, b), g in head.groupby([head.apply(_arm, axis=1), "rules", "beta"],
@@ -78,10 +75,72 @@ def scenario_table(comps: pd.DataFrame) -> list[str]:
     return lines
 
 
+def _headline(comps: pd.DataFrame) -> pd.DataFrame:
+    """The comparisons against ``none`` of each method at the headline weight (a method
+    without a weight axis at its one arm)."""
+    beta = float(RULES["headline"]["beta"])
+    vs = comps[comps["baseline"] == "none"]
+    weighted = vs.groupby("method")["beta"].transform(lambda b: bool((b != 0).any()))
+    return vs[np.where(weighted, np.isclose(vs["beta"], beta), True)]
+
+
+def _mark(c) -> str:
+    """▲ decided better, ▼ decided worse, nothing where the test does not decide."""
+    if not c["p_holm"] < float(RULES["level"]) or estimate(c).point == 0:
+        return ""
+    return " ▲" if improves(c) else " ▼"
+
+
+def cross_table(sections: Sections, df: pd.DataFrame) -> list[str]:
+    """Methods (rows) × scenarios (columns): each method at the headline weight against
+    `none`, its training-failure and deployment-success shifts (Hodges–Lehmann) marked where
+    the Holm-corrected test decides them, and its rank by deployment success (IQM over
+    seeds) among the scenario's headline arms and `none`."""
+    main = _main_sections(sections)
+    cells: dict[tuple[str, str], str] = {}
+    for name, comps in main.items():
+        head = _headline(comps)
+        g = df[(df["name"] == name) & (df["budget"] == "full") & (df["algo"] == "ppo")]
+        success = {"none": stats.iqm(g.loc[g["method"] == "none", "deploy_success"]).point}
+        shifts: dict[str, str] = {}
+        scen = registry().get(name)
+        own = {p.name for p in (scen.rules, scen.placebo_rules) if p} if scen else set()
+        for (arm, rules, beta), h in head.groupby([head.apply(_arm, axis=1), "rules", "beta"],
+                                                 sort=True):
+            # another pack than the scenario's own (or its placebo) is an arm of its own row
+            arm = arm if rules in own else f"{arm} ({rules})"
+            by = {c["metric"]: c for _, c in h.iterrows()}
+            rows = g[(g["method"] == h["method"].iloc[0]) & (g["rules"] == rules)
+                     & np.isclose(g["beta"], beta)]
+            success[arm] = stats.iqm(rows["deploy_success"]).point
+            shifts[arm] = " / ".join(
+                difference_fmt(m).format(estimate(by[m]).point) + _mark(by[m]) if m in by
+                else "–" for m in ("train_failure", "deploy_success"))
+        order = sorted(success, key=lambda a: -np.nan_to_num(success[a], nan=-1.0))
+        for arm in order:
+            rank = f"#{order.index(arm) + 1}"
+            cells[(arm, name)] = rank if arm == "none" else f"{shifts[arm]} ({rank})"
+    arms = sorted({a for a, _ in cells}, key=lambda a: (a != "none", a))
+    out = ["| method | " + " | ".join(main) + " |", "|---|" + "---|" * len(main)]
+    for arm in arms:
+        out.append(f"| {arm} | " + " | ".join(cells.get((arm, n), "·") for n in main) + " |")
+    return out
+
+
+CROSS = ("Each method at the analysis plan's headline weight against `none` on each "
+         "scenario's full leaderboard: the Hodges–Lehmann shift of training failures @100% / "
+         "of deployment success (▲ better, ▼ worse where the Holm-corrected signed-rank test "
+         "decides it; unmarked: not decided), and (#k) its rank by deployment success (IQM over "
+         "seeds) among the scenario's headline arms and `none`; · not run there. Intervals, "
+         "labels and the seeds an undecided cell needs: the scenario's table in "
+         "[FINDINGS.md](FINDINGS.md).")
+
+
 def page(sections: Sections, df: pd.DataFrame, header: str) -> str:
     """The Markdown of ``leaderboards/FINDINGS.md``."""
     from dio_bench.report.paper import verdicts
 
+    sections = list(sections)
     beta = float(RULES["headline"]["beta"])
     parts = ["# What the runs decide", "", header, "",
              f"Decided under the analysis plan {plan().cite()}. Per scenario (its full "
@@ -91,6 +150,9 @@ def page(sections: Sections, df: pd.DataFrame, header: str) -> str:
              "one is shown], and what the Holm-corrected signed-rank test decides. The "
              "scenario's page has every weight, the `penalty` control, the cells and the "
              "constrained ranking.", "", plan().legend("leaderboard"), ""]
+    if not _main_sections(sections):
+        return "\n".join(parts + ["No full-budget leaderboard in this export.", ""])
+    parts += ["## Across scenarios", "", CROSS, "", *cross_table(sections, df), ""]
     for name, comps in _main_sections(sections).items():
         n = max(c.n for c in comps["diff"])
         parts += [f"## {name}", "", f"[The page](./{name}.full.md); up to {n} paired seeds.",

@@ -351,6 +351,8 @@ def publish(df: pd.DataFrame, out: Path, figures: bool = True) -> list[Path]:
         index.append(f"| {name} | {budget} | {arms} | {len(g)} | [{stem}.md]({stem}.md) | "
                      + " ".join(f"[{p.name.split('.')[-2]}]({p.name})" for p in figs) + " |")
     if (df["budget"] == "full").any():
+        index[4:4] = ["## Across scenarios", "", headline.CROSS, "",
+                      *headline.cross_table(sections, df), "", "## Every page", ""]
         index += ["", *coverage(df, plans), "", *planpage.resolution_markdown(sections)]
     atomic_write(out / "analysis-plan.md", planpage.page(sections, df, HEADER) + "\n")
     atomic_write(out / "FINDINGS.md", headline.page(sections, df, HEADER))
