@@ -130,6 +130,14 @@ def _parser() -> argparse.ArgumentParser:
     lb.add_argument("--out", default="leaderboards")
     lb.add_argument("--no-figures", action="store_true")
 
+    st = sub.add_parser("site", help="the leaderboards as a static site of self-contained "
+                        "HTML (works from file://)")
+    st.add_argument("--from", dest="source", default=["leaderboards/trials.csv"],
+                    action="append", metavar="CSV",
+                    help="an export (default leaderboards/trials.csv); again to merge more")
+    st.add_argument("--out", required=True, metavar="DIR")
+    st.add_argument("--no-figures", action="store_true")
+
     sm = sub.add_parser("submit", help="bundle an export's trials so that others can verify "
                         "and merge them")
     sm.add_argument("--export", required=True, metavar="FILE.csv", help="the trials to submit")
@@ -423,6 +431,21 @@ def cmd_leaderboard(args) -> int:
     return 0
 
 
+def cmd_site(args) -> int:
+    from dio_bench.report.site import build
+    from dio_bench.submission import gather
+
+    # an explicit --from replaces the default rather than adding to it
+    sources = args.source[1:] if len(args.source) > 1 else args.source
+    df = gather(sources)
+    try:
+        pages = build(df, Path(args.out), figures=not args.no_figures)
+    except OSError as err:
+        raise DioError(f"cannot write the site to {args.out}: {err.strerror}") from None
+    print(f"{len(pages)} pages -> {Path(args.out) / 'index.html'}")
+    return 0
+
+
 def cmd_submit(args) -> int:
     from dio_bench.submission import ROWS, submit
 
@@ -601,7 +624,8 @@ def cmd_replay(args) -> int:
 
 
 COMMANDS = {"list": cmd_list, "run": cmd_run, "export": cmd_export,
-            "leaderboard": cmd_leaderboard, "bench": cmd_bench, "check": cmd_check,
+            "leaderboard": cmd_leaderboard, "site": cmd_site, "bench": cmd_bench,
+            "check": cmd_check,
             "nightly": cmd_nightly, "paper": cmd_paper, "new": cmd_new, "replay": cmd_replay,
             "submit": cmd_submit, "verify": cmd_verify}
 
