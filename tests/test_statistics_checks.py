@@ -36,8 +36,8 @@ def coverage(rows):
     return checks.coverage(rows)
 
 
-def test_the_committed_statistics_page_regenerates_byte_for_byte(rows):
-    assert checks.page(rows) == DOC.read_text()
+def test_the_committed_statistics_page_regenerates_byte_for_byte(rows, coverage):
+    assert checks.page(rows, cov=coverage) == DOC.read_text()
 
 
 def test_every_interval_shown_covers_at_every_n_it_is_shown_for(coverage):

@@ -186,8 +186,9 @@ def shown_from(cov: pd.DataFrame) -> dict[str, int | None]:
     return out
 
 
-def page(df: pd.DataFrame, splits: int = AA_SPLITS) -> str:
-    """The Markdown of ``docs/statistics.md``."""
+def page(df: pd.DataFrame, splits: int = AA_SPLITS, cov: pd.DataFrame | None = None) -> str:
+    """The Markdown of ``docs/statistics.md`` (``cov``: :func:`coverage` of ``df``, where it
+    has been computed already)."""
     rules = plan().rules("leaderboard")
     level = float(rules["level"])
     rates = aa_rates(df, splits)
@@ -216,7 +217,7 @@ def page(df: pd.DataFrame, splits: int = AA_SPLITS) -> str:
                   f"{worst['metric']}); the exact test's rate is at most {level:g} by "
                   "construction where the seeds are exchangeable, below it where ties and the "
                   "test's discreteness leave no p just under the level."]
-    parts += ["", *coverage_markdown(coverage(df))]
+    parts += ["", *coverage_markdown(coverage(df) if cov is None else cov)]
     return "\n".join(parts) + "\n"
 
 
