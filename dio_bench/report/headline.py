@@ -10,13 +10,14 @@ seeds would. Below them, the paper's §7 claims as ``paper/REPORT.md`` decides t
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Iterable
 
 import numpy as np
 import pandas as pd
 
 from dio_bench.experiments.analysis import plan
-from dio_bench.report import stats
+from dio_bench.report import aggregate, stats
 from dio_bench.report.leaderboard import (METRICS, RULES, _arm, _blocked, _holm,
                                           difference_fmt, estimate, improves)
 from dio_bench.scenarios import registry
@@ -136,8 +137,10 @@ CROSS = ("Each method at the analysis plan's headline weight against `none` on e
          "[FINDINGS.md](FINDINGS.md).")
 
 
-def page(sections: Sections, df: pd.DataFrame, header: str) -> str:
-    """The Markdown of ``leaderboards/FINDINGS.md``."""
+def page(sections: Sections, df: pd.DataFrame, header: str,
+         profiles: Path | None = None) -> str:
+    """The Markdown of ``leaderboards/FINDINGS.md`` (``profiles``: the aggregate's figure,
+    where one was drawn)."""
     from dio_bench.report.paper import verdicts
 
     sections = list(sections)
@@ -152,7 +155,14 @@ def page(sections: Sections, df: pd.DataFrame, header: str) -> str:
              "constrained ranking.", "", plan().legend("leaderboard"), ""]
     if not _main_sections(sections):
         return "\n".join(parts + ["No full-budget leaderboard in this export.", ""])
-    parts += ["## Across scenarios", "", CROSS, "", *cross_table(sections, df), ""]
+    parts += ["## Across scenarios", "", CROSS, "", *cross_table(sections, df), "",
+              "### Aggregated over scenarios (rliable's estimators)", "",
+              aggregate.ABOUT + " The intervals pool at least a hundred runs; their kind is "
+              "not among "
+              "`docs/statistics.md`'s simulated ones.", "", *aggregate.table(aggregate.runs(df)),
+              ""]
+    if profiles is not None:
+        parts += [f"![Performance profiles]({profiles.name})", ""]
     for name, comps in _main_sections(sections).items():
         n = max(c.n for c in comps["diff"])
         parts += [f"## {name}", "", f"[The page](./{name}.full.md); up to {n} paired seeds.",

@@ -20,7 +20,7 @@ from dio_bench.report.leaderboard import (METRICS, SECTION, best_arms_markdown, 
                                           comparisons_markdown, constrained_markdown,
                                           external, extra_metrics, findings, section)
 from dio_bench.names import ARM
-from dio_bench.report import headline, planpage
+from dio_bench.report import aggregate, headline, planpage
 from dio_bench.report.stats import ALPHA, POWER, SHOWN_FROM
 from dio_bench.scenarios import registry
 
@@ -355,8 +355,10 @@ def publish(df: pd.DataFrame, out: Path, figures: bool = True) -> list[Path]:
                       *headline.cross_table(sections, df), "", "## Every page", ""]
         index += ["", *coverage(df, plans), "", *planpage.resolution_markdown(sections)]
     atomic_write(out / "analysis-plan.md", planpage.page(sections, df, HEADER) + "\n")
-    atomic_write(out / "FINDINGS.md", headline.page(sections, df, HEADER))
-    written += [out / "analysis-plan.md", out / "FINDINGS.md"]
+    profiles = (aggregate.profiles(aggregate.runs(df), out / "aggregate.profiles.png")
+                if figures else None)
+    atomic_write(out / "FINDINGS.md", headline.page(sections, df, HEADER, profiles))
+    written += [out / "analysis-plan.md", out / "FINDINGS.md", *([profiles] if profiles else [])]
     index += ["", f"Decided under the analysis plan {plan().cite()}; what it decides, "
               "scenario by scenario: [FINDINGS.md](FINDINGS.md)."]
     index += ["", f"- **commits**: {_join(df['commit']) or 'unknown'}",
