@@ -43,3 +43,12 @@ def test_the_docs_cite_paths_that_exist():
 def test_the_exceptions_are_still_cited():
     cited = {(doc, path) for doc, _, path in cited_paths()}
     assert set(ELSEWHERE) <= cited, set(ELSEWHERE) - cited
+
+
+def test_the_scenario_cards_are_the_registry_s():
+    from dio_bench.report import cards
+    from dio_bench.scenarios import registry
+
+    text = (ROOT / "docs" / "scenarios.md").read_text()
+    assert cards.page() == text  # regenerate: python -m dio_bench.report.cards
+    assert all(f"## {name}\n" in text for name in registry())

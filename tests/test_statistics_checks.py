@@ -74,3 +74,4 @@ def test_the_aa_check_catches_a_test_that_decides_too_often(monkeypatch, rows):
     monkeypatch.setattr(stats, "signed_rank_p", lambda a, b: real(a, b) / 2)
     rates = checks.aa_rates(rows, splits=500)
     assert not _within_level(rates)
+
