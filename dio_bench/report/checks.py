@@ -19,15 +19,13 @@ Regenerate: ``python -m dio_bench.report.checks [--from leaderboards/trials.csv]
 
 from __future__ import annotations
 
-import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 
 from dio_bench.experiments.analysis import plan
-from dio_bench.report import stats
+from dio_bench.report import regenerate, stats
 
 #: the rooms whose `none` arms the A/A check splits, and how many random splits per room
 AA_ROOMS = ("gridworld-minimal", "gridworld-intermediate", "gridworld-dense")
@@ -250,22 +248,8 @@ def coverage_markdown(cov: pd.DataFrame) -> list[str]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from dio_bench import export
-    from dio_bench.errors import DioError
-
-    ap = argparse.ArgumentParser(prog="python -m dio_bench.report.checks",
-                                 description="regenerate docs/statistics.md from an export")
-    ap.add_argument("--from", dest="source", default="leaderboards/trials.csv")
-    ap.add_argument("--out", default="docs/statistics.md")
-    args = ap.parse_args(argv)
-    try:
-        text = page(export.read(Path(args.source)))
-        export.atomic_write(Path(args.out), text)
-    except DioError as err:
-        print(f"error: {err}", file=sys.stderr)
-        return 2
-    print(args.out)
-    return 0
+    return regenerate(argv, "python -m dio_bench.report.checks", "docs/statistics.md", page,
+                      source="leaderboards/trials.csv")
 
 
 if __name__ == "__main__":
