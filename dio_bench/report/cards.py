@@ -39,7 +39,7 @@ def card(s) -> list[str]:
     out = [f"## {s.name}", "", s.description, "",
            "| | |", "|---|---|",
            f"| family | `{s.family}` (behaviour version {s.version}) |",
-           f"| gymnasium id | `{gym_id(s)}` |",
+           f"| gymnasium id | `gym.make(\"{gym_id(s)}\")` |",
            f"| settings | {params} |",
            f"| scale S | {s.S:g} |",
            f"| rule pack | `{s.rules.name}`: {_labels(s.rules)} |",
