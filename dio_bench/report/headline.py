@@ -43,8 +43,8 @@ def _cell(c) -> str:
         return f"cannot be decided: {number} ({blocked})"
     need = stats.seeds_needed(shift.point, c["sd"], max(1, int(c["tests"])))
     seeds = (f"{need} paired seeds would detect this shift" if need is not None
-             else f"more than {stats.MAX_SEEDS} paired seeds would (by the sd of its "
-                  "differences, conservative where a seed collapsed)")
+             else f"more than {stats.MAX_SEEDS} paired seeds would detect this shift (by "
+                  "the sd of its differences: conservative where a seed collapsed)")
     return f"not separated: {number}, {_holm(c['p_holm'])}; {seeds}"
 
 
