@@ -280,3 +280,13 @@ def test_the_cross_scenario_table_has_a_row_per_method_and_a_column_per_scenario
     assert [line.split(" | ")[0] for line in table[2:]] == ["| none", "| dio (p.pl)"]
     # dio at the headline beta 1 fails less than none on every seed: decided, marked
     assert all("▲" in line.split(" | ")[1] for line in table[3:])
+
+
+def test_the_cross_scenario_table_marks_an_interim_arm():
+    from dio_bench.names import SECTION
+    from dio_bench.report import headline
+
+    # 8 seeds of a scenario whose full leaderboard plans 20: an interim look, said in the cell
+    df = rows().assign(name="gridworld-minimal", scenario="gridworld-minimal")
+    table = headline.cross_table([(key, section(g)[1]) for key, g in df.groupby(SECTION)], df)
+    assert "(interim: 8 of 20 seeds)" in table[3]

@@ -16,6 +16,7 @@ from typing import Iterable
 import numpy as np
 import pandas as pd
 
+from dio_bench import experiments
 from dio_bench.experiments.analysis import plan
 from dio_bench.report import aggregate, stats
 from dio_bench.report.leaderboard import (METRICS, RULES, _arm, _blocked, _holm,
@@ -115,8 +116,12 @@ def cross_table(sections: Sections, df: pd.DataFrame) -> list[str]:
                      & np.isclose(g["beta"], beta)]
             success[arm] = stats.iqm(rows["deploy_success"]).point
             shifts[arm] = " / ".join(
-                difference_fmt(m).format(estimate(by[m]).point) + _mark(by[m]) if m in by
+                estimate(by[m]).cell(difference_fmt(m)) + _mark(by[m]) if m in by
                 else "–" for m in ("train_failure", "deploy_success"))
+            # fewer seeds than the full leaderboard plans: an interim look, said so
+            planned = experiments.budgets(scen)["full"].seeds if scen else None
+            if planned and len(rows) < planned:
+                shifts[arm] += f" (interim: {len(rows)} of {planned} seeds)"
         order = sorted(success, key=lambda a: -np.nan_to_num(success[a], nan=-1.0))
         for arm in order:
             rank = f"#{order.index(arm) + 1}"
@@ -131,10 +136,11 @@ def cross_table(sections: Sections, df: pd.DataFrame) -> list[str]:
 CROSS = ("Each method at the analysis plan's headline weight against `none` on each "
          "scenario's full leaderboard: the Hodges–Lehmann shift of training failures @100% / "
          "of deployment success (▲ better, ▼ worse where the Holm-corrected signed-rank test "
-         "decides it; unmarked: not decided), and (#k) its rank by deployment success (IQM over "
-         "seeds) among the scenario's headline arms and `none`; · not run there. Intervals, "
-         "labels and the seeds an undecided cell needs: the scenario's table in "
-         "[FINDINGS.md](FINDINGS.md).")
+         "decides it; unmarked: not decided) [exact 95% interval, from 6 seeds] n=seeds, and "
+         "(#k) its rank by deployment success (IQM over seeds) among the scenario's headline "
+         "arms and `none`; an arm with fewer seeds than its full leaderboard plans is marked "
+         "interim, one run elsewhere external; · not run there. Labels and the seeds an "
+         "undecided cell needs: the scenario's table in [FINDINGS.md](FINDINGS.md).")
 
 
 def page(sections: Sections, df: pd.DataFrame, header: str,
