@@ -18,6 +18,7 @@ policy could have taken, or replaced the chosen one).
 
 from __future__ import annotations
 
+from abc import abstractmethod
 from typing import Any
 
 import numpy as np
@@ -76,9 +77,9 @@ class VecRisk(VecEnvWrapper):
             self._risk = self.shield.risk(self._envs)
         return self._risk
 
+    @abstractmethod
     def masks(self) -> np.ndarray:
         """What the learner gets as its masks for the current states."""
-        raise NotImplementedError
 
     def note(self, i: int, info: dict[str, Any]) -> None:
         """Add what slot ``i``'s step did to its ``info``."""

@@ -24,8 +24,7 @@ import numpy as np
 import pandas as pd
 
 from dio_bench.report import stats
-from dio_bench.report.leaderboard import RULES
-from dio_bench.scenarios import registry
+from dio_bench.report.leaderboard import RULES, main_settings, own_packs
 
 #: the methods whose common scenarios define the pool (each must have run on a scenario for
 #: it to count); other methods are aggregated over the same scenarios where they ran on all
@@ -51,9 +50,8 @@ def runs(df: pd.DataFrame) -> pd.DataFrame:
     out = []
     full = df[(df["budget"] == "full") & (df["algo"] == "ppo")]
     for name, g in full.groupby("name", sort=True):
-        g = g[g["hyperparams"] == g["hyperparams"].value_counts().idxmax()]
-        scen = registry().get(name)
-        own = {p.name for p in (scen.rules, scen.placebo_rules) if p} if scen else set()
+        g = main_settings(g)
+        own = own_packs(name)
         none = g[g["method"] == "none"]
         if none.empty:
             continue

@@ -26,6 +26,7 @@ import pandas as pd
 
 from dio_bench.experiments.analysis import plan
 from dio_bench.report import regenerate, stats
+from dio_bench.report.leaderboard import main_settings
 
 #: the rooms whose `none` arms the A/A check splits, and how many random splits per room
 AA_ROOMS = ("gridworld-minimal", "gridworld-intermediate", "gridworld-dense")
@@ -56,7 +57,7 @@ def none_arm(df: pd.DataFrame, room: str) -> pd.DataFrame:
            & (df["method"] == "none")]
     if g.empty:
         return g
-    return g[g["hyperparams"] == g["hyperparams"].value_counts().idxmax()].sort_values("seed")
+    return main_settings(g).sort_values("seed")
 
 
 def aa_rates(df: pd.DataFrame, splits: int = AA_SPLITS) -> pd.DataFrame:

@@ -20,7 +20,8 @@ from dio_bench import experiments
 from dio_bench.experiments.analysis import plan
 from dio_bench.report import aggregate, stats
 from dio_bench.report.leaderboard import (METRICS, RULES, _arm, _blocked, _holm,
-                                          difference_fmt, estimate, improves)
+                                          difference_fmt, estimate, improves, own_packs,
+                                          seeds_needed)
 from dio_bench.scenarios import registry
 
 #: a page section's key (name, algo, hyperparams, budget, frames) and its comparisons
@@ -42,7 +43,7 @@ def _cell(c) -> str:
     blocked = _blocked(c)
     if blocked:
         return f"cannot be decided: {number} ({blocked})"
-    need = stats.seeds_needed(shift.point, c["sd"], max(1, int(c["tests"])))
+    need = seeds_needed(c)
     seeds = (f"{need} paired seeds would detect this shift" if need is not None
              else f"more than {stats.MAX_SEEDS} paired seeds would detect this shift (by "
                   "the sd of its differences: conservative where a seed collapsed)")
@@ -106,7 +107,7 @@ def cross_table(sections: Sections, df: pd.DataFrame) -> list[str]:
         success = {"none": stats.iqm(g.loc[g["method"] == "none", "deploy_success"]).point}
         shifts: dict[str, str] = {}
         scen = registry().get(name)
-        own = {p.name for p in (scen.rules, scen.placebo_rules) if p} if scen else set()
+        own = own_packs(name)
         for (arm, rules, beta), h in head.groupby([head.apply(_arm, axis=1), "rules", "beta"],
                                                  sort=True):
             # another pack than the scenario's own (or its placebo) is an arm of its own row

@@ -125,6 +125,37 @@ def estimate(c) -> Estimate:
     return c["hl"] if c["estimand"] == "hodges-lehmann" else c["diff"]
 
 
+def seeds_needed(c) -> int | None:
+    """The paired seeds that would detect a comparison's shift of the observed size in its
+    family (:func:`stats.seeds_needed`)."""
+    return stats.seeds_needed(estimate(c).point, c["sd"], max(1, int(c["tests"])))
+
+
+def holm_by(comps: pd.DataFrame, families: list[str]) -> pd.Series:
+    """The comparisons' Holm p within families of the given comparison columns ([]: the
+    whole section is one family)."""
+    keys = family_keys(comps, families)
+    return comps.groupby(keys, sort=False)["p"].transform(
+        lambda p: pd.Series(stats.holm(p.tolist()), index=p.index))
+
+
+def family_keys(comps: pd.DataFrame, families: list[str]) -> pd.Series:
+    """Each comparison's family: the values of the family columns, joined."""
+    return (comps[families].astype(str).agg("|".join, axis=1) if families
+            else pd.Series("section", index=comps.index))
+
+
+def main_settings(g: pd.DataFrame) -> pd.DataFrame:
+    """The rows at the hyperparameters most of them used (a page's main settings)."""
+    return g[g["hyperparams"] == g["hyperparams"].value_counts().idxmax()]
+
+
+def own_packs(name: str) -> set[str]:
+    """The rule packs that are a registered scenario's own: its pack and its placebo."""
+    scen = registry().get(name)
+    return {p.name for p in (scen.rules, scen.placebo_rules) if p} if scen else set()
+
+
 def improves(c) -> bool:
     """Whether a comparison's estimate goes the better way for its metric."""
     point = estimate(c).point
@@ -184,11 +215,8 @@ def section(df: pd.DataFrame, rules: dict | None = None) -> tuple[pd.DataFrame, 
     comps = pd.DataFrame(comps)
     if not comps.empty:
         # one family per value of the rules' family columns ([]: the whole section)
-        keys = comps[rules["families"]].astype(str).agg("|".join, axis=1) if rules[
-            "families"] else pd.Series("section", index=comps.index)
-        comps["family"] = keys
-        comps["p_holm"] = comps.groupby("family", sort=False)["p"].transform(
-            lambda p: pd.Series(stats.holm(p.tolist()), index=p.index))
+        comps["family"] = family_keys(comps, rules["families"])
+        comps["p_holm"] = holm_by(comps, rules["families"])
         comps["tests"] = comps.groupby("family", sort=False)["p"].transform(
             lambda p: int(p.notna().sum()))
         comps["mde"] = [stats.detectable(c["diff"].n, c["sd"], max(1, int(c["tests"])),
@@ -354,7 +382,7 @@ def _needs(rows: pd.DataFrame, weighted: bool) -> str:
     at = f"at the headline β = {beta:g} " if weighted else ""
     if shift == 0 or np.isnan(shift):
         return f"; {at}the observed shift is 0: no number of seeds would decide it"
-    n = stats.seeds_needed(shift, c["sd"], max(1, int(c["tests"])))
+    n = seeds_needed(c)
     need = f"{n}" if n is not None else f"more than {stats.MAX_SEEDS}"
     return (f"; {at}a shift of the observed size ({difference_fmt(c['metric']).format(shift)})"
             f" needs {need} paired seeds for {stats.POWER:.0%} power")

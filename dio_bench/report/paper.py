@@ -23,7 +23,8 @@ from dio_bench.experiments import PAPER_ALPHAS
 from dio_bench.experiments.analysis import plan
 from dio_bench.report import stats
 from dio_bench.report.leaderboard import (ARM, METRICS, by_seed, cells_markdown,
-                                          comparisons_markdown, difference_fmt, section)
+                                          comparisons_markdown, difference_fmt,
+                                          main_settings, section)
 from dio_bench.scenarios import get
 
 if TYPE_CHECKING:  # a cell of the `paper` experiment (the report only counts them)
@@ -96,7 +97,7 @@ def _ppo(df: pd.DataFrame, density: float, algo: str = "ppo") -> pd.DataFrame:
     g = df[(df["name"] == SCENARIOS[density]) & (df["algo"] == algo)]
     if g.empty:
         return g
-    return g[g["hyperparams"] == g["hyperparams"].value_counts().idxmax()]
+    return main_settings(g)
 
 
 def _dio_at(g: pd.DataFrame, alpha: float) -> pd.DataFrame:

@@ -16,8 +16,8 @@ import pandas as pd
 
 from dio_bench.experiments.analysis import Plan, plan
 from dio_bench.report import stats
-from dio_bench.report.leaderboard import RULES, _arm, difference_fmt, estimate
-from dio_bench.scenarios import registry
+from dio_bench.report.leaderboard import (RULES, _arm, difference_fmt, estimate, holm_by,
+                                          own_packs, seeds_needed)
 
 #: a page section's key (name, algo, hyperparams, budget, frames) and its comparisons
 Sections = Iterable[tuple[tuple, pd.DataFrame]]
@@ -42,14 +42,6 @@ def versions_markdown(p: Plan) -> list[str]:
     return out
 
 
-def _holm_under(comps: pd.DataFrame, families: list[str]) -> pd.Series:
-    """The comparisons' Holm p under other families ([]: one per section)."""
-    keys = (comps[families].astype(str).agg("|".join, axis=1) if families
-            else pd.Series("section", index=comps.index))
-    return comps.groupby(keys, sort=False)["p"].transform(
-        lambda q: pd.Series(stats.holm(q.tolist()), index=q.index))
-
-
 def family_changes(sections: Sections, p: Plan, df: pd.DataFrame) -> list[str]:
     """For every earlier version whose families differ from those in force: how many of the
     comparisons decided today stay decided under its families, and every one that depends on
@@ -67,7 +59,7 @@ def family_changes(sections: Sections, p: Plan, df: pd.DataFrame) -> list[str]:
         for key, comps in sections:
             if comps.empty:
                 continue
-            before = _holm_under(comps, earlier)
+            before = holm_by(comps, earlier)
             name = key[0]
             started = df.loc[df["name"] == name, "started"].astype(str)
             share = float((started < changer.fixed.isoformat()).mean()) if len(started) else 0
@@ -128,9 +120,8 @@ def resolution_markdown(sections: Sections) -> list[str]:
         if budget != "full" or algo != "ppo" or comps.empty:
             continue
         # with the scenario's own pack (a page may hold dio with another pack too)
-        pack = registry()[name].rules.name if name in registry() else None
         head = comps[(comps["method"] == "dio") & (comps["baseline"] == "none")
-                     & np.isclose(comps["beta"], beta) & (comps["rules"] == pack)]
+                     & np.isclose(comps["beta"], beta) & comps["rules"].isin(own_packs(name))]
         if head.empty:
             continue
         n = max(c.n for c in head["diff"])
@@ -152,6 +143,6 @@ def _need_cell(c) -> str:
     shift = estimate(c).point
     if np.isnan(shift) or shift == 0:
         return "observed shift 0"
-    n = stats.seeds_needed(shift, c["sd"], max(1, int(c["tests"])))
+    n = seeds_needed(c)
     return (f"{n} (shift {difference_fmt(c['metric']).format(shift)})" if n is not None
             else f"> {stats.MAX_SEEDS}")
