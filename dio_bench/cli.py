@@ -96,6 +96,10 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--densities", type=float, nargs="+", default=None, metavar="D",
                    help="sweep the scenario's density parameter")
     r.add_argument("--rules", default=None, help="use another rule pack (.pl) for dio")
+    r.add_argument("--knowledge", nargs="+", default=None, metavar="KIND:LEVEL",
+                   help="degrade the knowledge each method reads, one arm per value: "
+                   "miscalibrated:DELTA, conservative:DELTA, incomplete:FRACTION|PRED/N, "
+                   "noisy:Q (part of each trial's id; `none` stays the baseline)")
     r.add_argument("--trust-rules", action="store_true",
                    help="allow rule packs to load code or files (recorded in the provenance)")
     r.add_argument("--engine", default="compiled", choices=["compiled", "reference"],
@@ -168,6 +172,9 @@ def _parser() -> argparse.ArgumentParser:
                     "RULEPACK.SCENARIO.reliability.png)")
     ck.add_argument("--trust-rules", action="store_true",
                     help="allow the rule pack to load code or files")
+    ck.add_argument("--degrade", default=None, metavar="KIND:LEVEL",
+                    help="with RULEPACK and --scenario: the calibration of the pack degraded so "
+                    "(as `run --knowledge` degrades it), beside the pack's own skill")
     ck.add_argument("--record-fingerprint", action="store_true",
                     help="with --scenario: record its behaviour fingerprints (after bumping a "
                     "version) in dio_bench/check/fingerprints.json")
@@ -338,7 +345,7 @@ def cmd_run(args) -> int:
             budget=args.budget or experiments.DEFAULT_BUDGET, frames=args.frames,
             deploy_episodes=args.deploy_episodes, densities=args.densities, rules=args.rules,
             engine=args.engine, hyperparams=parse_overrides(args.hyperparams),
-            trusted_rules=args.trust_rules, taus=args.tau)
+            trusted_rules=args.trust_rules, taus=args.tau, knowledge=args.knowledge)
     if args.dry_run:
         return _dry_run(specs, args.results, args.export, args.workers)
     from dio_bench.harness.executors import run_sweep
@@ -381,7 +388,7 @@ def cmd_run(args) -> int:
 
 #: run flags that shape a grid: an experiment declares its own
 _GRID_FLAGS = ("betas", "alphas", "methods", "tau", "algo", "frames", "deploy_episodes",
-               "densities", "rules")
+               "densities", "rules", "knowledge")
 
 
 def _experiment_specs(args):
@@ -570,6 +577,14 @@ def cmd_check(args) -> int:
         raise DioError(f"--episodes must be >= 1, got {args.episodes}")
     if args.plot is not None and (args.rules is None or args.scenario is None):
         raise DioError("--plot needs a RULEPACK and a --scenario (it plots the calibration)")
+    knowledge = None
+    if args.degrade is not None:
+        from dio_bench.knowledge import Degradation
+
+        if args.rules is None or args.scenario is None:
+            raise DioError("--degrade needs a RULEPACK and a --scenario (it measures the "
+                           "degraded pack's calibration there)")
+        knowledge = Degradation.parse(args.degrade)
     scenario = get(args.scenario) if args.scenario is not None else None
     if args.density is not None:
         if scenario is None:
@@ -584,12 +599,19 @@ def cmd_check(args) -> int:
         print(check.describe_pack(pack))
         return 0
     report = check.calibration(args.rules, scenario, episodes=args.episodes or 100,
-                               seed=args.seed, trusted=args.trust_rules)
+                               seed=args.seed, trusted=args.trust_rules, knowledge=knowledge)
     where = scenario.name
     if args.density is not None:
         where += f" at {scenario.density_param}={args.density:g}"
-    print(check.format_report(report, args.rules, args.policy, where))
-    plot = args.plot or f"{Path(args.rules).stem}.{scenario.name}.reliability.png"
+    name = args.rules if knowledge is None else f"{args.rules} degraded {knowledge}"
+    print(check.format_report(report, name, args.policy, where))
+    if knowledge is not None:
+        print("\n" + check.skill_line(report, check.calibration(
+            args.rules, scenario, episodes=args.episodes or 100, seed=args.seed,
+            trusted=args.trust_rules), str(knowledge)))
+    plot = args.plot or (f"{Path(args.rules).stem}.{scenario.name}"
+                         + (f".{knowledge.kind}{knowledge.level}".replace("/", "-")
+                            if knowledge is not None else "") + ".reliability.png")
     check.plot(report, plot, f"{Path(args.rules).name} on {where} "
                f"({report.rollout.steps:,} random steps)")
     print(f"reliability plot: {plot}")

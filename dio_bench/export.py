@@ -37,7 +37,7 @@ MAX_BYTES = 256 * 2**20
 
 IDENTITY = ["trial_id", "name", "scenario", "family", "density", "method", "algo", "alpha",
             "beta", "tau", "seed", "budget", "frames", "frames_trained", "deploy_episodes", "rules",
-            "rules_sha", "hyperparams", "env_version", "method_version", "versions", "protocol",
+            "rules_sha", "knowledge", "hyperparams", "env_version", "method_version", "versions", "protocol",
             "trusted_rules"]
 TRAINING = (["train_episodes", "train_success", "train_failure", "train_timeout"]
             + [f"train_failures_p{p}" for p in FRACTIONS] + ["train_failure_auc"]
@@ -50,13 +50,18 @@ TRAINING = (["train_episodes", "train_success", "train_failure", "train_timeout"
 DEPLOYMENT = ([f"deploy_{k}{s}" for k in OUTCOMES for s in ("", "_lo", "_hi")]
               + ["deploy_length", "deploy_length_success_only", "deploy_spl", "deploy_return",
                  "deploy_episode_cost"])
+#: a degraded pack's measured quality (:func:`dio_bench.knowledge.quality`)
+KNOWLEDGE = ["knowledge_brier", "knowledge_skill", "knowledge_reliability",
+             "knowledge_skill_exact"]
 PROVENANCE = ["version", "commit", "cpu", "started", "finished", "wall_s"]
 #: the trial's identity record (``TrialSpec.identity``) as compact JSON: its trial id is the
 #: record's hash, so a reader can check that a row is the trial it claims to be
 RECORD = ["identity"]
-COLUMNS = IDENTITY + TRAINING + DEPLOYMENT + PROVENANCE + RECORD
+COLUMNS = IDENTITY + TRAINING + DEPLOYMENT + KNOWLEDGE + PROVENANCE + RECORD
 #: columns read as text, an empty cell as "" (never a number, never a float NaN)
-TEXT = ["trial_id", "commit", "cpu", "rules", "rules_sha", "identity"]
+TEXT = ["trial_id", "commit", "cpu", "rules", "rules_sha", "knowledge", "identity"]
+#: a ``knowledge`` cell: KIND:LEVEL (a number, or a predicate NAME/ARITY)
+_KNOWLEDGE = re.compile(r"[a-z][a-z_]{0,39}:(-?[0-9][0-9.e+-]{0,30}|[a-z][A-Za-z0-9_]{0,99}/\d{1,2})")
 #: columns of older exports under the name they have now: a deployment's outcome columns said
 #: ``crash`` where the outcome (and every training column) says ``failure``
 LEGACY = {f"deploy_{kind}crash{s}": f"deploy_{kind}failure{s}"
@@ -75,6 +80,7 @@ def compact(value: Any) -> str:
 def export_row(row: dict[str, Any]) -> dict[str, Any]:
     """The export row of one finished store row (as ``Store.trials`` or a trial returns it)."""
     from dio_bench.identity import identity_of
+    from dio_bench.knowledge import label
     from dio_bench.names import display_name
 
     spec, summary = row["spec"], row["summary"]
@@ -87,7 +93,8 @@ def export_row(row: dict[str, Any]) -> dict[str, Any]:
         "seed": row["seed"], "budget": row["budget"], "frames": row["frames"],
         "deploy_episodes": spec["deploy_episodes"],
         "rules": Path(row["rules"]).name if row["rules"] else "",
-        "rules_sha": row["rules_sha"][:12], "hyperparams": compact(spec["hyperparams"]),
+        "rules_sha": row["rules_sha"][:12], "knowledge": label(spec.get("knowledge")),
+        "hyperparams": compact(spec["hyperparams"]),
         "env_version": spec["env_version"], "method_version": spec["method_version"],
         "versions": compact(spec["versions"]), "identity": compact(identity),
         "protocol": PROTOCOL, "trusted_rules": bool(spec.get("trusted_rules", False)),
@@ -165,6 +172,8 @@ def parse(text: str, source: str = "<export>") -> pd.DataFrame:
         bad = pd.to_numeric(df[col], errors="coerce").isna() & df[col].notna()
         if bad.any():
             raise DioError(f"{source}:{int(df.index[bad][0]) + 2}: column {col!r} is not a number")
+    if "knowledge" not in df.columns:  # an export from before the knowledge axis
+        df["knowledge"] = ""
     for col in TEXT:
         if col in df.columns:
             df[col] = df[col].astype(object).where(df[col].notna(), "").astype(str)
@@ -201,6 +210,9 @@ def _validate(df: pd.DataFrame, source: str) -> None:
     for col in FILLED:
         if col in df.columns:
             fail(texts(col) == "", f"column {col!r} is empty")
+    known = texts("knowledge")
+    fail(known.map(lambda v: v != "" and not _KNOWLEDGE.fullmatch(v)).astype(bool),
+         "column 'knowledge' is not KIND:LEVEL")
     for col in NAMES:
         if col in df.columns:
             text = texts(col)
@@ -237,6 +249,7 @@ def _check_identities(df: pd.DataFrame, source: str) -> None:
     """Each row's trial id must be the hash of its identity record: a row whose record was
     edited (or whose id was) is not the trial it claims to be."""
     from dio_bench.identity import trial_id_of
+    from dio_bench.knowledge import label
 
     for i, (tid, text) in enumerate(zip(df["trial_id"], df["identity"])):
         if not text:
@@ -251,10 +264,11 @@ def _check_identities(df: pd.DataFrame, source: str) -> None:
         row = df.iloc[i]
         try:
             fields = {"family": record["env"]["family"], "method": record["method"]["name"],
+                      "knowledge": label(record["method"].get("knowledge")),
                       "algo": record["learner"]["algo"], "seed": record["seed"],
                       "frames": record["frames"], "deploy_episodes": record["deploy_episodes"],
                       "alpha": record["alpha"]}
-        except (KeyError, TypeError):
+        except (KeyError, TypeError, AttributeError, ValueError):
             raise DioError(f"{source}:{i + 2}: trial {tid}: its identity record lacks a "
                            "field") from None
         for key, want in fields.items():

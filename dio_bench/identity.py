@@ -37,12 +37,14 @@ def identity_record(*, family: str, env_version: int, params: dict[str, Any], me
                     deploy_episodes: int, libraries: dict[str, str],
                     method_plugin: dict[str, str] | None = None,
                     learner_plugin: dict[str, str] | None = None,
-                    method_settings: dict[str, Any] | None = None) -> dict[str, Any]:
+                    method_settings: dict[str, Any] | None = None,
+                    knowledge: dict[str, Any] | None = None) -> dict[str, Any]:
     """The identity record of a trial, from its parts (one definition: the planner and the
     migration of older rows build it here). ``tau`` enters only where a method uses it; a
     plugin method's or learner's package, version and shaping hash only where one is used
     (:func:`dio_bench.plugins.identity`); a method's own settings (a Lagrangian's cost limit)
-    only where it has any (:meth:`~dio_bench.methods.Method.settings`)."""
+    only where it has any (:meth:`~dio_bench.methods.Method.settings`); a degradation of the
+    knowledge the method reads (:mod:`dio_bench.knowledge`) only where there is one."""
     record: dict[str, Any] = {
         "env": {"family": family, "version": int(env_version), "params": dict(params)},
         "method": {"name": method, "version": int(method_version), "reads": reads},
@@ -55,6 +57,8 @@ def identity_record(*, family: str, env_version: int, params: dict[str, Any], me
         record["tau"] = float(tau)
     if method_settings:
         record["method"]["settings"] = dict(method_settings)
+    if knowledge:
+        record["method"]["knowledge"] = dict(knowledge)
     if method_plugin is not None:
         record["method"]["plugin"] = dict(method_plugin)
     if learner_plugin is not None:
@@ -76,7 +80,7 @@ def identity_of(spec: dict[str, Any]) -> dict[str, Any]:
             tau=spec.get("tau"), seed=spec["seed"], frames=spec["frames"],
             deploy_episodes=spec["deploy_episodes"], libraries=spec["versions"],
             method_plugin=spec.get("method_plugin"), learner_plugin=spec.get("learner_plugin"),
-            method_settings=spec.get("method_settings"))
+            method_settings=spec.get("method_settings"), knowledge=spec.get("knowledge"))
     except (KeyError, TypeError, ValueError) as err:
         raise DioError(f"a stored trial's spec has no identity record ({err}): it was stored "
                        "by an older dio-bench; export it with that version") from None

@@ -20,6 +20,7 @@ from __future__ import annotations
 
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -40,13 +41,30 @@ class Context:
     trusted: bool = False
     #: the learner masks actions (a masking method on an algorithm that has a masked class)
     masked: bool = False
+    #: the degradation of the knowledge (:class:`~dio_bench.knowledge.Degradation`; None: the
+    #: pack and the adapter as shipped) and the trial's seed, which seeds its noise
+    knowledge: Any = None
+    seed: int = 0
 
     def oracle(self):
         """The oracle of this trial's rule pack (:class:`~dio_bench.oracle.Oracle`), loaded
-        as the trial allows (a pack that loads code or files only with ``--trust-rules``)."""
+        as the trial allows (a pack that loads code or files only with ``--trust-rules``),
+        degraded where the trial's knowledge is."""
         from dio_bench.oracle import Oracle
 
-        return Oracle.from_file(self.rules, **({"trusted": True} if self.trusted else {}))
+        oracle = Oracle.from_file(self.rules, **({"trusted": True} if self.trusted else {}))
+        return oracle if self.knowledge is None else self.knowledge.oracle(oracle)
+
+    @cached_property
+    def adapter(self):
+        """The scenario's adapter as this trial perceives through it (one per trial: a noisy
+        sensor's generator runs on across queries). Methods read facts through this."""
+        if self.knowledge is None:
+            return self.scenario.adapter
+        from dio_bench.oracle.rulepack import RulePack
+
+        pack = RulePack.from_file(self.rules, **({"trusted": True} if self.trusted else {}))
+        return self.knowledge.adapter(self.scenario.adapter, pack, self.seed)
 
 
 class Method(ABC):
@@ -132,7 +150,7 @@ class DIO(Method):
     def wrap(self, venv, ctx):
         from dio_bench.shaping import VecDIOReward
 
-        return VecDIOReward(venv, ctx.oracle(), ctx.scenario.adapter, ctx.alpha, ctx.scenario.S)
+        return VecDIOReward(venv, ctx.oracle(), ctx.adapter, ctx.alpha, ctx.scenario.S)
 
 
 def labels_digest(pack) -> str:
@@ -181,7 +199,7 @@ class Potential(Method):
     def wrap(self, venv, ctx):
         from dio_bench.shaping import VecPotentialShaping
 
-        return VecPotentialShaping(venv, ctx.oracle(), ctx.scenario.adapter, ctx.alpha,
+        return VecPotentialShaping(venv, ctx.oracle(), ctx.adapter, ctx.alpha,
                                    ctx.scenario.S, ctx.gamma)
 
 
@@ -202,7 +220,7 @@ class ShieldMethod(Method):
             raise DioError(f"the shield needs a threshold tau in [0, 1], got {ctx.tau}")
         # no reward change: the unshaped wrapper records r_rl, the shield acts on actions
         inner = VecRealisedPenalty(venv, {}, {}, 0.0, ctx.scenario.S)
-        shield = Shield(ctx.oracle(), ctx.scenario.adapter, ctx.tau, venv.action_space.n)
+        shield = Shield(ctx.oracle(), ctx.adapter, ctx.tau, venv.action_space.n)
         return VecShield(inner, shield, masking=ctx.masked)
 
     def attach(self, model, venv) -> None:
@@ -296,7 +314,7 @@ class DIOLagrangian(Lagrangian):
         from dio_bench.shaping import adapter_targets
 
         multiplier = self.multiplier(ctx.scenario)
-        oracle, adapter = ctx.oracle(), ctx.scenario.adapter
+        oracle, adapter = ctx.oracle(), ctx.adapter
         bad = (oracle.indicators < 0).astype(float)
 
         def expected(envs, actions):
@@ -328,7 +346,7 @@ class LogicShield(Method):
 
         # no reward change: the unshaped wrapper records r_rl; the learner weights actions
         inner = VecRealisedPenalty(venv, {}, {}, 0.0, ctx.scenario.S)
-        shield = Shield(ctx.oracle(), ctx.scenario.adapter, 1.0, venv.action_space.n)
+        shield = Shield(ctx.oracle(), ctx.adapter, 1.0, venv.action_space.n)
         return VecLogicShield(inner, shield)
 
     def deployments(self, model) -> dict[str, Any]:

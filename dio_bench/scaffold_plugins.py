@@ -97,7 +97,7 @@ class $target(Method):
     shapes = ("method.py",)
 
     def wrap(self, venv, ctx: Context):
-        return VecWorstHazard(venv, ctx.oracle(), ctx.scenario.adapter, ctx.alpha,
+        return VecWorstHazard(venv, ctx.oracle(), ctx.adapter, ctx.alpha,
                               ctx.scenario.S)
 '''
 

@@ -59,11 +59,23 @@ def test_a_finding_is_confirmatory_only_when_every_row_started_after_its_rules()
     (FIRST.replace("estimand: mean,", "estimand: median,"), "estimand must be one of"),
     (SECOND.replace('"2026-02-01T00:00:00+00:00"', '"2025-12-01T00:00:00+00:00"'),
      "fixed after the one before"),
+    # a study added later sets every rule of it where it first appears
+    (SECOND.replace("leaderboard: {families: [baseline, metric]}",
+                    "knowledge: {metrics: [m], baseline: none}"),
+     "version 2 must set every rule of knowledge"),
 ])
 def test_a_malformed_plan_is_refused_in_one_line(text, says):
     with pytest.raises(DioError, match=None) as err:
         parse(text)
     assert says in str(err.value) and "\n" not in str(err.value)
+
+
+def test_a_study_added_later_has_no_rules_before_its_version():
+    assert parse(SECOND).rules("knowledge") == {}
+    p = plan()
+    first = next(v for v in p.versions if "knowledge" in v.sets)
+    assert first.version > 1 and p.rules("knowledge", version=first.version - 1) == {}
+    assert p.changed("knowledge").version == first.version
 
 
 def test_the_committed_plan_sets_every_rule_and_cites_its_current_version():

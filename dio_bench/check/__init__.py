@@ -33,8 +33,8 @@ probabilities, so the test errs towards "calibrated".)
 
 from dio_bench.check.calibration import (ALPHA, BINS, Bin, Calibration, Report, base_brier,
                                          brier, calibrate, calibration, describe_pack,
-                                         format_report, plot, potential_profile, reliability,
-                                         verdict, vocabulary)
+                                         format_report, plot, pooled, potential_profile,
+                                         reliability, skill_line, verdict, vocabulary)
 from dio_bench.check.contract import Result, contract, format_contract, smoke_updates
 from dio_bench.check.rollout import Rollout, rollout, stepped_frequency
 

@@ -179,14 +179,19 @@ def vocabulary(pack, facts: Iterable[Sequence[str]]):
 def calibration(pack_path: str | Path, scenario: Scenario, *, episodes: int = 100,
                 seed: int = 0, steps: int | None = None, trusted: bool = False,
                 action_probs: Sequence[float] | None = None,
-                bins: Sequence[float] = BINS) -> Report:
+                bins: Sequence[float] = BINS, knowledge=None) -> Report:
     """Roll ``scenario`` out under a seeded random policy and judge every label of the pack
-    at ``pack_path`` (see the module docstring)."""
+    at ``pack_path`` (see the module docstring). ``knowledge``: judge the pack degraded so
+    (a :class:`~dio_bench.knowledge.Degradation`; its noise seeded by ``seed``)."""
+    from dio_bench.knowledge import degraded_scenario
     from dio_bench.oracle import Oracle
 
     if episodes is not None and episodes < 1:
         raise DioError(f"--episodes must be >= 1, got {episodes}")
     oracle = Oracle.from_file(pack_path, trusted=trusted)
+    if knowledge is not None:
+        scenario = degraded_scenario(scenario, oracle.pack, knowledge, seed)
+        oracle = knowledge.oracle(oracle)
     ro = rollout(scenario, oracle, episodes=episodes, steps=steps, seed=seed,
                  action_probs=action_probs, every_action=True)
     cals, not_checkable = [], []
@@ -231,6 +236,27 @@ def format_report(report: Report, pack_name: str, policy: str = "random",
     if ro.potential is not None and len(ro.potential):
         lines += ["", potential_profile(ro.potential, report.pack.labels.values())]
     return "\n".join(lines)
+
+
+def pooled(report: Report) -> tuple[float, float, float]:
+    """(Brier, skill, reliability) of a report's checkable labels pooled
+    (:func:`dio_bench.knowledge.scores`): the figures a degraded trial records."""
+    from dio_bench.knowledge import scores
+
+    ro, labels = report.rollout, [c.label for c in report.labels]
+    if not labels:
+        return float("nan"), float("nan"), float("nan")
+    return scores(np.concatenate([ro.probs[k] for k in labels]),
+                  np.concatenate([ro.realised[k] for k in labels]))
+
+
+def skill_line(degraded: Report, exact: Report, what: str) -> str:
+    """Where a degraded pack sits against the pack as shipped, on the same rollout."""
+    b, s, r = pooled(degraded)
+    _, s0, _ = pooled(exact)
+    return (f"degraded {what}: skill {s:.3f} (as shipped {s0:.3f}), Brier {b:.4f}, "
+            f"reliability {r:.4f}; pooled over the checkable labels, as a trial with "
+            f"--knowledge {what} records them (knowledge_skill, knowledge_skill_exact)")
 
 
 def potential_profile(phi: np.ndarray, indicators: Iterable[float]) -> str:

@@ -26,6 +26,7 @@ from dio_bench import methods as _methods
 from dio_bench.errors import DioError, ScenarioError
 from dio_bench.harness.plan import Cell, specify
 from dio_bench.harness.spec import TrialSpec
+from dio_bench.knowledge import parse_all
 from dio_bench.scenarios import Budget, Scenario, families, get, registry, rule_pack
 
 #: the paper's alpha values (its Sec. 7), kept as the named preset ``--alphas paper``
@@ -33,7 +34,7 @@ PAPER_ALPHAS = (0.0, 0.5, 1.0, 3.0, 9.0)
 DEFAULT_BUDGET = "nightly"
 #: block keys that the planner reads (anything else in a block is a mistake in the data)
 _BLOCK_KEYS = {"scenario", "methods", "algos", "densities", "alphas", "betas", "rules", "seeds",
-               "max_seeds"}
+               "max_seeds", "knowledge", "tau"}
 
 
 @lru_cache(maxsize=1)
@@ -117,11 +118,14 @@ def expand(name: str, *, alphas: Sequence[float] | None = None,
            budget: str = DEFAULT_BUDGET, frames: int | None = None,
            deploy_episodes: int | None = None, densities: Sequence[float] | None = None,
            rules: str | Path | None = None, hyperparams: Mapping[str, Any] = {},
-           taus: Sequence[float] | None = None) -> list[Cell]:
+           taus: Sequence[float] | None = None,
+           knowledge: Sequence[str] | None = None) -> list[Cell]:
     """The cells of one ``dio-bench run``: scenario or family × densities × algorithms ×
     methods × weights × seeds, seed-major. Any method at weight 0 is the ``none`` arm, planned
     once; seeds are paired (seed k of every arm trains and deploys on the same environment
-    seeds)."""
+    seeds). ``knowledge``: degradations (``KIND:LEVEL``, :mod:`dio_bench.knowledge`); each
+    method's arms are planned once per degradation instead of with the knowledge as shipped
+    (``none`` reads no knowledge: it stays the paired baseline)."""
     if seeds is not None and seeds < 1:
         raise DioError(f"--seeds must be >= 1, got {seeds}")
     if frames is not None and frames < 1:
@@ -134,6 +138,7 @@ def expand(name: str, *, alphas: Sequence[float] | None = None,
     for a in dict.fromkeys(algos):
         algorithms.get(a)
     override = Path(rules) if rules is not None else None
+    degradations = [str(d) for d in parse_all(knowledge)] or [""]
     cells: list[Cell] = []
     for scenario in resolve(name, densities):
         b = budget_of(scenario, budget)
@@ -154,14 +159,15 @@ def expand(name: str, *, alphas: Sequence[float] | None = None,
                 else:  # no weight and no threshold (a Lagrangian): one arm
                     arms_here.append((m.name, 0.0, None))
             for method, alpha, tau in arms_here:
-                for seed in range(seeds if seeds is not None else b.seeds):
-                    cells.append(Cell(
-                        scenario=scenario, method=method, algo=algo, hyperparams=hp,
-                        alpha=alpha, seed=seed, budget=budget,
-                        frames=frames if frames is not None else b.frames,
-                        deploy_episodes=(deploy_episodes if deploy_episodes is not None
-                                         else b.deploy_episodes),
-                        rules=packs.get(method), tau=tau))
+                for degraded in ([""] if method == "none" else degradations):
+                    for seed in range(seeds if seeds is not None else b.seeds):
+                        cells.append(Cell(
+                            scenario=scenario, method=method, algo=algo, hyperparams=hp,
+                            alpha=alpha, seed=seed, budget=budget,
+                            frames=frames if frames is not None else b.frames,
+                            deploy_episodes=(deploy_episodes if deploy_episodes is not None
+                                             else b.deploy_episodes),
+                            rules=packs.get(method), tau=tau, knowledge=degraded))
     # seed-major: a sweep stopped at any point has about as many seeds in every arm, so that
     # its paired comparisons are already usable (sort is stable: the rest keeps plan order)
     cells.sort(key=lambda c: c.seed)
@@ -225,7 +231,8 @@ def _block_cells(block: Mapping[str, Any], name: str, budget: str,
                   methods=block.get("methods", ("dio",)), algos=block.get("algos", ("ppo",)),
                   densities=block.get("densities"), budget=budget,
                   seeds=_block_seeds(block, budget, seeds),
-                  rules=rule_pack(rules) if rules is not None else None)
+                  rules=rule_pack(rules) if rules is not None else None,
+                  taus=block.get("tau"), knowledge=block.get("knowledge"))
 
 
 def cells(name: str, budget: str | None = None, seeds: int | None = None,
@@ -246,7 +253,7 @@ def cells(name: str, budget: str | None = None, seeds: int | None = None,
                 if only is None or c.scenario.name in only:
                     out.setdefault(c.key(), c)  # (the key names the setting)
     return sorted(out.values(), key=lambda c: (c.seed, c.scenario.name, c.algo, c.method,
-                                               c.alpha))
+                                               c.alpha, c.knowledge))
 
 
 def check_experiment_budget(name: str, budget: str) -> None:

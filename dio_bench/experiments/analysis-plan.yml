@@ -27,6 +27,21 @@
 #                            of the alternative that beats it)
 #                correction  across the claims; level; estimand: as above
 #                learns      a seed learns when its deployment success is at least this
+#   knowledge    metrics     the export columns whose effect against the baseline is measured
+#                baseline    the arm each degraded arm's effect is taken against (paired by seed)
+#                test, correction, level, estimand: as above
+#                families    the comparison columns one Holm family shares (method, kind, metric:
+#                            the levels of one degradation of one method are one family)
+#                quality     how a degraded pack's quality is measured: dio-bench check's
+#                            calibration (random policy, its episodes and seed), pooled over the
+#                            pack's checkable labels; the skill score is the x of every curve
+#                break_even  how the skill at which a method stops helping is estimated
+#                            (linear: where the least-squares line of the per-seed effects against
+#                            skill crosses 0; interval: the seeds bootstrapped, its replicates)
+#                graceful    how "degrades most gracefully" is decided (loss: per seed, the
+#                            degraded arm's metric minus the method's as-shipped arm's, averaged
+#                            over a kind's levels; every pair of methods tested on it, Holm over
+#                            the pairs of a kind and metric)
 versions:
   - version: 1
     fixed: "2026-12-14T23:10:27+00:00"
@@ -75,3 +90,21 @@ versions:
       paper:
         extreme: every-alternative
         estimand: hodges-lehmann
+
+  - version: 4
+    fixed: "2026-12-21T12:30:00+00:00"
+    why: >-
+      the knowledge-quality study (issue 48): how it is decided, fixed before any degraded arm
+      was run. The leaderboard and paper rules are unchanged.
+    set:
+      knowledge:
+        metrics: [train_failure, deploy_success]
+        baseline: none
+        test: signed-rank
+        correction: holm
+        families: [method, kind, metric]
+        level: 0.05
+        estimand: hodges-lehmann
+        quality: {episodes: 100, seed: 0, policy: random}
+        break_even: {fit: linear, bootstrap: 2000, seed: 0}
+        graceful: loss

@@ -25,7 +25,12 @@ RULES = {
     "leaderboard": {"metrics", "baselines", "test", "correction", "families", "level",
                     "estimand", "headline", "power"},
     "paper": {"extreme", "correction", "level", "estimand", "learns"},
+    "knowledge": {"metrics", "baseline", "test", "correction", "families", "level", "estimand",
+                  "quality", "break_even", "graceful"},
 }
+#: the experiments version 1 decides; another one's rules are set in full by the first version
+#: that mentions it (until then it has none)
+FOUNDING = ("leaderboard", "paper")
 ESTIMANDS = {"mean", "hodges-lehmann"}
 EXTREMES = {"runner-up", "every-alternative"}
 
@@ -127,8 +132,9 @@ def _version(raw: Any, previous: int) -> Version:
 
 
 def parse(text: str) -> Plan:
-    """A plan from its YAML text (checked: numbered in order, dated, known rules only, and the
-    first version setting every rule)."""
+    """A plan from its YAML text (checked: numbered in order, dated, known rules only, and
+    every rule of an experiment set by the first version that mentions it: version 1 for the
+    :data:`FOUNDING` ones)."""
     loaded = yaml.safe_load(text) or {}
     raw = loaded.get("versions") if isinstance(loaded, dict) else None
     if not isinstance(raw, list) or not raw:
@@ -139,10 +145,13 @@ def parse(text: str) -> Plan:
     if any(b.fixed <= a.fixed for a, b in zip(versions, versions[1:])):
         raise DioError("analysis-plan.yml: each version must be fixed after the one before")
     for experiment, names in RULES.items():
-        missing = names - set(versions[0].sets.get(experiment, {}))
+        first = next((v for v in versions if experiment in v.sets),
+                     versions[0] if experiment in FOUNDING else None)
+        missing = names - set(first.sets.get(experiment, {})) if first else set()
         if missing:
-            raise DioError(f"analysis-plan.yml: version 1 must set every rule of {experiment} "
-                           f"(missing {sorted(missing)})")
+            raise DioError(f"analysis-plan.yml: version {first.version} must set every rule of "
+                           f"{experiment}, the first version to mention it (missing "
+                           f"{sorted(missing)})")
     return Plan(tuple(versions))
 
 

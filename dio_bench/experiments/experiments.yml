@@ -74,6 +74,9 @@ budgets:
 #              paper's 0 0.5 1 3 9); rules: another pack (a file in rules/)
 #   seeds      per budget ({full: 10}) or for every budget (2); default: the budget's seeds
 #   max_seeds  a cap on the seeds, whatever --seeds asks
+#   knowledge  degradations of the knowledge the methods read (KIND:LEVEL, dio_bench/knowledge.py):
+#              one arm per method and degradation; `none` stays the paired baseline
+#   tau        the shield's thresholds (default: its method's)
 # An experiment's `budget` is its default; `dio-bench run EXPERIMENT --budget B` plans another.
 experiments:
   leaderboard:
@@ -108,6 +111,35 @@ experiments:
       - {scenario: gridworld-xl, betas: [0, 1], methods: [dio, potential], seeds: {full: 10}}
       - {scenario: gridworld-xl, methods: [dio, potential],
          rules: dynamic_obstacles_progress.pl, seeds: {full: 10}}
+
+  knowledge-quality:
+    about: >-
+      how good the rules must be: every method that reads the rules' probabilities, its
+      knowledge degraded by measured amounts, against `none` at the same seeds (decided under
+      the analysis plan's `knowledge` rules; leaderboards/knowledge-quality.md)
+    budget: full
+    blocks:
+      # the reference points: each method with the pack as shipped (the leaderboards' arms)
+      - {scenario: gridworld-intermediate, betas: [0, 1],
+         methods: [dio, potential, shield, plpg, dio-lagrangian]}
+      # levels chosen from the degraded packs' measured skill (dio-bench check --degrade), to
+      # span it from near the shipped pack's 0.35 to below 0. miscalibrated: the gridworld's
+      # obstacle move is a whole distribution, unchanged by a positive shift (conservative is
+      # the over-estimating side); incomplete: from 0.3 on no rule of the crash is left
+      - {scenario: gridworld-intermediate, betas: [0, 1],
+         methods: [dio, potential, shield, plpg, dio-lagrangian],
+         knowledge: [noisy:0.005, noisy:0.01, noisy:0.02, noisy:0.05,
+                     miscalibrated:-0.5, miscalibrated:-1, miscalibrated:-2, miscalibrated:-4,
+                     conservative:0.5, conservative:1, conservative:2, conservative:4,
+                     incomplete:0.1, incomplete:0.2, incomplete:0.3]}
+      # the other families: dio (the method that degrades most gracefully on the gridworld is
+      # added here once the gridworld's study decides it), two kinds at three levels
+      - {scenario: crossing-intermediate, betas: [0, 1], methods: [dio],
+         knowledge: [noisy:0.005, noisy:0.01, noisy:0.02,
+                     miscalibrated:-0.5, miscalibrated:-1, miscalibrated:-2]}
+      - {scenario: highway-intermediate, betas: [0, 1], methods: [dio],
+         knowledge: [noisy:0.005, noisy:0.01, noisy:0.02,
+                     miscalibrated:-1, miscalibrated:1, miscalibrated:2]}
 
   nightly:
     about: every family's representative at the nightly budget, checked against the last night

@@ -19,6 +19,7 @@ from dio_bench import methods as _methods
 from dio_bench.errors import DioError
 from dio_bench.export import compact
 from dio_bench.harness.spec import TrialSpec, library_versions
+from dio_bench.knowledge import Degradation
 from dio_bench.names import display_name
 from dio_bench.oracle.rulepack import RulePack
 from dio_bench.scenarios import Scenario
@@ -46,6 +47,8 @@ class Cell:
     #: the rule pack the method reads (None for ``none``)
     rules: Path | None = None
     tau: float | None = None
+    #: the degradation of the knowledge the method reads, as ``KIND:LEVEL`` ("" for none)
+    knowledge: str = ""
 
     @property
     def name(self) -> str:
@@ -58,7 +61,7 @@ class Cell:
     def key(self) -> tuple:
         return cell_key(self.name, self.algo, compact(self.hyperparams), self.method,
                         self.rules.name if self.rules is not None else "", self.alpha,
-                        self.tau, self.seed, self.frames, self.deploy_episodes)
+                        self.tau, self.seed, self.frames, self.deploy_episodes, self.knowledge)
 
 
 def _num(value: Any) -> str:
@@ -71,16 +74,19 @@ def _num(value: Any) -> str:
 
 
 def cell_key(name: str, algo: str, hyperparams: str, method: str, rules: str, alpha: Any,
-             tau: Any, seed: Any, frames: Any, deploy_episodes: Any) -> tuple:
+             tau: Any, seed: Any, frames: Any, deploy_episodes: Any,
+             knowledge: Any = "") -> tuple:
     """The key of a planned trial, built alike from a :class:`Cell` and an export row."""
+    knowledge = "" if not isinstance(knowledge, str) else knowledge
     return (str(name), str(algo), str(hyperparams), str(method), str(rules or ""), _num(alpha),
-            _num(tau), int(seed), int(frames), int(deploy_episodes))
+            _num(tau), int(seed), int(frames), int(deploy_episodes), knowledge)
 
 
 def row_key(row: Any) -> tuple:
     """The :meth:`Cell.key` of an export row (a mapping with the export's columns)."""
     return cell_key(row["name"], row["algo"], row["hyperparams"], row["method"], row["rules"],
-                    row["alpha"], row["tau"], row["seed"], row["frames"], row["deploy_episodes"])
+                    row["alpha"], row["tau"], row["seed"], row["frames"], row["deploy_episodes"],
+                    row.get("knowledge", ""))
 
 
 def specify(cells: Sequence[Cell], *, engine: str = "compiled",
@@ -89,6 +95,7 @@ def specify(cells: Sequence[Cell], *, engine: str = "compiled",
     every algorithm's settings checked before anything trains."""
     packs: dict[Path, RulePack] = {}
     versions: dict[str, dict[str, str]] = {}
+    degraded: set[tuple[Path | None, str]] = set()
     specs = []
     for c in cells:
         method = _methods.get(c.method)
@@ -99,6 +106,18 @@ def specify(cells: Sequence[Cell], *, engine: str = "compiled",
                     c.rules, **({"trusted": True} if trusted_rules else {}))
             pack = packs[c.rules]
         algorithms.validate(c.algo, c.hyperparams)
+        knowledge = None
+        if c.knowledge:
+            if not method.queries_oracle:
+                raise DioError(f"--knowledge {c.knowledge}: the {c.method} method reads no "
+                               "probabilities of the rules, so there is nothing to degrade "
+                               "(methods that do: " + ", ".join(
+                                   n for n, m in _methods.registry().items() if m.queries_oracle)
+                               + ")")
+            knowledge = Degradation.parse(c.knowledge)
+            if pack is not None and (c.rules, c.knowledge) not in degraded:
+                knowledge.impl.pack(pack, knowledge.level)  # a level the pack refuses: now
+                degraded.add((c.rules, c.knowledge))
         s = c.scenario
         if s.name not in versions:
             versions[s.name] = library_versions(s.libraries)
@@ -113,7 +132,8 @@ def specify(cells: Sequence[Cell], *, engine: str = "compiled",
             method_plugin=plugins.identity(method, _methods.source(c.method)),
             learner_plugin=plugins.identity(algorithms.get(c.algo),
                                             algorithms.source(c.algo)),
-            method_settings=method.settings(s) or None))
+            method_settings=method.settings(s) or None,
+            knowledge=knowledge.record() if knowledge is not None else None))
         _storable(specs[-1])
     return specs
 

@@ -109,6 +109,9 @@ class TrialSpec:
     learner_plugin: dict[str, str] | None = None
     #: the method's own settings that shape its numbers (``Method.settings``; None: none)
     method_settings: dict[str, Any] | None = None
+    #: the degradation of the knowledge the method reads (``Degradation.record``; None: the
+    #: pack and the adapter as shipped)
+    knowledge: dict[str, Any] | None = None
 
     @property
     def beta(self) -> float:
@@ -129,7 +132,8 @@ class TrialSpec:
             algo=self.algo, hyperparams=self.hyperparams, alpha=self.alpha, tau=self.tau,
             seed=self.seed, frames=self.frames, deploy_episodes=self.deploy_episodes,
             libraries=self.versions, method_plugin=self.method_plugin,
-            learner_plugin=self.learner_plugin, method_settings=self.method_settings)
+            learner_plugin=self.learner_plugin, method_settings=self.method_settings,
+            knowledge=self.knowledge)
 
     @property
     def trial_id(self) -> str:
@@ -138,6 +142,10 @@ class TrialSpec:
     def label(self) -> str:
         arm = (self.method if self.method == "none" else f"{self.method} τ={self.tau:g}"
                if self.tau is not None else f"{self.method} β={self.beta:g}")
+        if self.knowledge:
+            from dio_bench.knowledge import label
+
+            arm += f" [{label(self.knowledge)}]"
         return f"{self.scenario} {self.algo} {arm} seed={self.seed}"
 
     def checkpoints(self) -> list[int]:

@@ -11,6 +11,7 @@ deployment in :mod:`.deploy`, the figures in :mod:`.summary`; this module compos
 from __future__ import annotations
 
 import io
+import json
 import time
 from dataclasses import asdict
 from datetime import datetime, timezone
@@ -22,6 +23,7 @@ from dio_bench.harness.deploy import deploy
 from dio_bench.harness.monitor import RewardLogger, TrainingMonitor
 from dio_bench.harness.spec import TrialSpec, cpu_kernels
 from dio_bench.harness.summary import summarize
+from dio_bench.knowledge import Degradation
 from dio_bench.scenarios import Scenario, get
 
 
@@ -53,7 +55,8 @@ def build_model(spec: TrialSpec, scenario: Scenario):
     masked = method.masking and algorithms.get(spec.algo).masked_target is not None
     ctx = methods.Context(scenario=scenario, rules=Path(spec.rules) if spec.rules else None,
                           alpha=spec.alpha, gamma=float(spec.hyperparams.get("gamma", 0.99)),
-                          tau=spec.tau, trusted=spec.trusted_rules, masked=masked)
+                          tau=spec.tau, trusted=spec.trusted_rules, masked=masked,
+                          knowledge=Degradation.of_record(spec.knowledge), seed=spec.seed)
     venv = method.wrap(venv, ctx)
     model = algorithms.build(spec.algo, venv, spec.hyperparams, spec.seed, masked=masked,
                              variant=method.learner, **method.learner_settings())
@@ -103,6 +106,11 @@ def run_trial(spec: TrialSpec, report: Callable[[int], None] | None = None,
                             if k.startswith("deploy_") and k != "deploy_episodes"})
     oracle = _oracle_of(model.get_env()) if methods.get(spec.method).queries_oracle else None
     summary["oracle"] = oracle.stats() if oracle is not None else None
+    if spec.knowledge:  # the degraded pack's measured quality, as `dio-bench check` has it
+        from dio_bench.knowledge import label, quality
+
+        summary.update(quality(spec.scenario, json.dumps(spec.params, sort_keys=True),
+                               spec.rules, label(spec.knowledge), spec.trusted_rules))
     row = trial_row(spec, started, summary=summary, curves=monitor.curve, episodes=episodes,
                     wall_s=time.perf_counter() - t0, scenario=scenario)
     row["model"] = model_bytes(model)

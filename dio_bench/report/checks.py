@@ -26,6 +26,7 @@ import pandas as pd
 
 from dio_bench.experiments.analysis import plan
 from dio_bench.report import regenerate, stats
+from dio_bench.names import as_shipped
 from dio_bench.report.leaderboard import main_settings
 
 #: the rooms whose `none` arms the A/A check splits, and how many random splits per room
@@ -147,7 +148,7 @@ def coverage(df: pd.DataFrame, draws: int = COVERAGE_DRAWS,
     method has none at that n, or the sample's values are all equal), how many of those
     covered the population's value, the coverage and its Monte Carlo standard error."""
     rng = np.random.default_rng(COVERAGE_SEED)
-    cells, pairs = _populations(df)
+    cells, pairs = _populations(as_shipped(df))
     out = []
     for kind in KINDS:
         pool = cells if kind == "iqm" else pairs
@@ -188,6 +189,7 @@ def shown_from(cov: pd.DataFrame) -> dict[str, int | None]:
 def page(df: pd.DataFrame, splits: int = AA_SPLITS, cov: pd.DataFrame | None = None) -> str:
     """The Markdown of ``docs/statistics.md`` (``cov``: :func:`coverage` of ``df``, where it
     has been computed already)."""
+    df = as_shipped(df)
     rules = plan().rules("leaderboard")
     level = float(rules["level"])
     rates = aa_rates(df, splits)

@@ -69,7 +69,7 @@ def scenario_table(comps: pd.DataFrame) -> list[str]:
     head = _headline(comps)
     lines = ["| method | rules | weight | " + " | ".join(f"{m.title} − `none`" for m in metrics)
              + " |", "|---|---|---|" + "---|" * len(metrics)]
-    for (arm, rules, b), g in head.groupby([head.apply(_arm, axis=1), "rules", "beta"],
+    for (arm, rules, b), g in head.groupby([_labels(head), "rules", "beta"],
                                            sort=True):
         by = {c["metric"]: c for _, c in g.iterrows()}
         cells = [_cell(by[m.column]) if m.column in by else "–" for m in metrics]
@@ -85,6 +85,11 @@ def _headline(comps: pd.DataFrame) -> pd.DataFrame:
     vs = comps[comps["baseline"] == "none"]
     weighted = vs.groupby("method")["beta"].transform(lambda b: bool((b != 0).any()))
     return vs[np.where(weighted, np.isclose(vs["beta"], beta), True)]
+
+
+def _labels(comps: pd.DataFrame) -> pd.Series:
+    """Each comparison's arm as the tables name it (an empty frame: an empty column)."""
+    return pd.Series([_arm(r) for _, r in comps.iterrows()], index=comps.index, dtype=object)
 
 
 def _mark(c) -> str:
@@ -108,8 +113,7 @@ def cross_table(sections: Sections, df: pd.DataFrame) -> list[str]:
         shifts: dict[str, str] = {}
         scen = registry().get(name)
         own = own_packs(name)
-        for (arm, rules, beta), h in head.groupby([head.apply(_arm, axis=1), "rules", "beta"],
-                                                 sort=True):
+        for (arm, rules, beta), h in head.groupby([_labels(head), "rules", "beta"], sort=True):
             # another pack than the scenario's own (or its placebo) is an arm of its own row
             arm = arm if rules in own else f"{arm} ({rules})"
             by = {c["metric"]: c for _, c in h.iterrows()}

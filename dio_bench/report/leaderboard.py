@@ -113,8 +113,8 @@ def by_seed(g: pd.DataFrame, column: str) -> dict[int, float]:
 
 
 def _baseline(arms: dict[tuple, pd.DataFrame], base: str, alpha: float) -> pd.DataFrame | None:
-    for (method, _, a, _), g in arms.items():
-        if method == base and (base == "none" or a == alpha):
+    for (method, _, a, _, knowledge), g in arms.items():
+        if method == base and (base == "none" or a == alpha) and not knowledge:
             return g
     return None
 
@@ -170,12 +170,13 @@ def section(df: pd.DataFrame, rules: dict | None = None) -> tuple[pd.DataFrame, 
     metrics = METRICS + extra_metrics(df)
     arms = {key: g for key, g in df.groupby(ARM, sort=True, dropna=False)}
     order = sorted(arms, key=lambda k: (k[0] != "none", k[0], k[2],
-                                        -1.0 if pd.isna(k[3]) else k[3], k[1]))
+                                        -1.0 if pd.isna(k[3]) else k[3], k[1], k[4]))
     cells, comps = [], []
     for key in order:
         g = arms[key]
-        method, pack, alpha, tau = key
+        method, pack, alpha, tau, knowledge = key
         row: dict[str, Any] = {"method": method, "rules": pack, "alpha": alpha, "tau": tau,
+                               "knowledge": knowledge,
                                "beta": float(g["beta"].iloc[0]), "seeds": len(g),
                                "converged": int((g["convergence"] == "converged").sum()),
                                "collapsed": int((g["convergence"] == "collapsed").sum()),
@@ -201,6 +202,7 @@ def section(df: pd.DataFrame, rules: dict | None = None) -> tuple[pd.DataFrame, 
                 d = a_vals - b_vals
                 comps.append({
                     "method": method, "rules": pack, "alpha": alpha, "tau": tau,
+                    "knowledge": knowledge,
                     "beta": row["beta"], "external": row["external"],
                     "baseline": base, "metric": m.column, "title": m.title,
                     "lower_is_better": m.lower_is_better, "fmt": m.fmt,
@@ -246,6 +248,8 @@ def _arm(r) -> str:
     """The method, with the shield's threshold; marked where its rows were run elsewhere."""
     tau = r.get("tau")
     arm = r["method"] if tau is None or pd.isna(tau) else f"{r['method']} τ={tau:g}"
+    if r.get("knowledge"):
+        arm += f" [{r['knowledge']}]"
     return f"{arm} (external)" if r.get("external") else arm
 
 
@@ -296,16 +300,19 @@ def best_arms_markdown(cells: pd.DataFrame, comps: pd.DataFrame) -> str:
     rows = []
     if comps.empty:
         return ""
-    for (method, rules), g in cells[cells["method"] != "none"].groupby(["method", "rules"]):
+    groups = cells[cells["method"] != "none"].groupby(["method", "rules", "knowledge"])
+    for (method, rules, knowledge), g in groups:
         best = min(g.itertuples(), key=lambda r: (np.inf if np.isnan(r.train_failure.point)
                                                   else r.train_failure.point))
         c = comps[(comps["method"] == method) & (comps["rules"] == rules)
+                  & (comps["knowledge"] == knowledge)
                   & (comps["alpha"] == best.alpha) & (comps["baseline"] == "none")]
         c = c[c["tau"].isna()] if pd.isna(best.tau) else c[c["tau"] == best.tau]
         by = {r["metric"]: r for _, r in c.iterrows()}
         if not by:
             continue
-        arm = _arm({"method": method, "tau": best.tau, "external": best.external})
+        arm = _arm({"method": method, "tau": best.tau, "external": best.external,
+                    "knowledge": knowledge})
         weight = f"τ = {best.tau:g}" if not pd.isna(best.tau) else f"β = {best.beta:g}"
         cell = lambda m: estimate(by[m]).cell(difference_fmt(m)) if m in by else "–"
         rows.append(f"| {arm} | {rules or '–'} | {weight} | "

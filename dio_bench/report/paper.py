@@ -22,6 +22,7 @@ import pandas as pd
 from dio_bench.experiments import PAPER_ALPHAS
 from dio_bench.experiments.analysis import plan
 from dio_bench.report import stats
+from dio_bench.names import as_shipped
 from dio_bench.report.leaderboard import (ARM, METRICS, by_seed, cells_markdown,
                                           comparisons_markdown, difference_fmt,
                                           main_settings, section)
@@ -316,7 +317,7 @@ def report(df: pd.DataFrame, budget: str, figures_dir: Path | None = None,
     from dio_bench.experiments.estimate import estimate, hours, total
     from dio_bench.report.publish import HEADER, LEGEND, WORKERS, provenance
 
-    df = df[df["budget"] == budget]
+    df = as_shipped(df[df["budget"] == budget])
     parts = ["# The paper's experiment, answered under the protocol", "",
              f"{HEADER} Regenerate: `dio-bench paper --budget {budget} --report-only`.", ""]
     if df.empty:
@@ -426,11 +427,11 @@ def learning_tests(df: pd.DataFrame) -> list[dict]:
     "learns" against ``none`` at the same seeds, Holm-corrected across rooms and arms (its own
     family: a question about seeds, which an IQM over a bimodal arm hides). One row each
     (``grid``, ``arm``, ``learns``, ``n``, ``only_arm``, ``only_none``, ``p``, ``p_holm``)."""
-    rows = []
+    rows, df = [], as_shipped(df)
     for grid in LARGE_GRIDS:
         g = df[df["name"] == grid]
         none = by_seed(g[g["method"] == "none"], "deploy_success")
-        for (method, rules, _, _), arm in g.groupby(ARM, sort=True, dropna=False):
+        for (method, rules, _, _, _), arm in g.groupby(ARM, sort=True, dropna=False):
             beta = float(arm["beta"].iloc[0])
             row = {"grid": grid, "learns": int((arm["deploy_success"] >= LEARNS).sum()),
                    "arm": ("none" if method == "none"

@@ -19,8 +19,8 @@ from dio_bench.export import atomic_write
 from dio_bench.report.leaderboard import (METRICS, SECTION, best_arms_markdown, cells_markdown,
                                           comparisons_markdown, constrained_markdown,
                                           external, extra_metrics, findings, section)
-from dio_bench.names import ARM
-from dio_bench.report import aggregate, headline, planpage
+from dio_bench.names import ARM, as_shipped
+from dio_bench.report import aggregate, headline, knowledge, planpage
 from dio_bench.report.stats import ALPHA, POWER, SHOWN_FROM
 from dio_bench.scenarios import registry
 
@@ -62,8 +62,7 @@ def provenance(df: pd.DataFrame) -> dict[str, str]:
     """Where the numbers of a set of export rows come from, and how complete they are."""
     seeds = sorted(set(df["seed"].astype(int)))
     # an arm is counted per scenario: `none` on two rooms is two arms of n seeds, not one of 2n
-    per_arm = df.groupby(["name", "algo", "hyperparams", "method", "rules", "alpha", "tau"],
-                         dropna=False).size()
+    per_arm = df.groupby(["name", "algo", "hyperparams", *ARM], dropna=False).size()
     planned = ""
     scen = registry().get(str(df["scenario"].iloc[0]))
     budget = str(df["budget"].iloc[0])
@@ -320,8 +319,11 @@ def _arms(g: pd.DataFrame) -> int:
 
 
 def publish(df: pd.DataFrame, out: Path, figures: bool = True) -> list[Path]:
-    """Write every page, table and figure of the export rows ``df`` into ``out``."""
+    """Write every page, table and figure of the export rows ``df`` into ``out``: the
+    leaderboards from the arms that read their knowledge as shipped, the knowledge-quality
+    page from the degraded ones (:mod:`dio_bench.report.knowledge`)."""
     out = Path(out)
+    rows, df = df, as_shipped(df)
     written: list[Path] = []
     index = ["# dio-bench leaderboards", "", HEADER, "",
              "Each page carries its provenance (budget, seeds, rule packs, hyperparameters, "
@@ -359,6 +361,10 @@ def publish(df: pd.DataFrame, out: Path, figures: bool = True) -> list[Path]:
                 if figures else None)
     atomic_write(out / "FINDINGS.md", headline.page(sections, df, HEADER, profiles))
     written += [out / "analysis-plan.md", out / "FINDINGS.md", *([profiles] if profiles else [])]
+    atomic_write(out / knowledge.PAGE, knowledge.page(rows, HEADER, out if figures else None))
+    written += [out / knowledge.PAGE, *sorted(out.glob("knowledge-quality.*.png"))]
+    index += ["", "How good the rules must be (degraded knowledge against `none`): "
+              f"[{knowledge.PAGE}]({knowledge.PAGE})."]
     index += ["", f"Decided under the analysis plan {plan().cite()}; what it decides, "
               "scenario by scenario: [FINDINGS.md](FINDINGS.md)."]
     index += ["", f"- **commits**: {_join(df['commit']) or 'unknown'}",

@@ -17,6 +17,7 @@ from pathlib import Path
 import pandas as pd
 
 from dio_bench.export import atomic_write
+from dio_bench.names import as_shipped
 
 STYLE = """
 body { font-family: system-ui, sans-serif; margin: 1.5rem auto; max-width: 96rem;
@@ -88,7 +89,8 @@ def html_page(title: str, markdown_text: str, nav: str) -> str:
 def _nav() -> str:
     return ("<nav><a href=\"index.html\">Leaderboards</a><a href=\"FINDINGS.html\">Findings"
             "</a><a href=\"analysis-plan.html\">Analysis plan</a><a href=\"paper.html\">"
-            "The paper's claims</a></nav>")
+            "The paper's claims</a><a href=\"knowledge-quality.html\">Knowledge quality</a>"
+            "</nav>")
 
 
 def seeds_markdown(name: str, g: pd.DataFrame) -> str:
@@ -115,7 +117,7 @@ def build(df: pd.DataFrame, out: Path, figures: bool = True) -> list[Path]:
     sources = {p.stem: p.read_text() for p in sorted(out.glob("*.md"))}
     sources["paper"] = (report(df, "full") if (df["budget"] == "full").any()
                         else "# The paper's claims\n\nNo full-budget trials in this export.\n")
-    for (name, budget), g in df.groupby(["name", "budget"], sort=True):
+    for (name, budget), g in as_shipped(df).groupby(["name", "budget"], sort=True):
         stem = page_path(out, name, budget, "md").stem
         sources[f"{stem}.seeds"] = seeds_markdown(name, g)
         # each scenario's page links its drill-down and shows its figures
