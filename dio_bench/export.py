@@ -37,8 +37,8 @@ MAX_BYTES = 256 * 2**20
 
 IDENTITY = ["trial_id", "name", "scenario", "family", "density", "method", "algo", "alpha",
             "beta", "tau", "seed", "budget", "frames", "frames_trained", "deploy_episodes", "rules",
-            "rules_sha", "knowledge", "hyperparams", "env_version", "method_version", "versions", "protocol",
-            "trusted_rules"]
+            "rules_sha", "knowledge", "hyperparams", "env_version", "method_version", "versions",
+            "protocol", "trusted_rules"]
 TRAINING = (["train_episodes", "train_success", "train_failure", "train_timeout"]
             + [f"train_failures_p{p}" for p in FRACTIONS] + ["train_failure_auc"]
             + [f"train_success_rate_p{p}" for p in TENTHS]
@@ -61,7 +61,8 @@ COLUMNS = IDENTITY + TRAINING + DEPLOYMENT + KNOWLEDGE + PROVENANCE + RECORD
 #: columns read as text, an empty cell as "" (never a number, never a float NaN)
 TEXT = ["trial_id", "commit", "cpu", "rules", "rules_sha", "knowledge", "identity"]
 #: a ``knowledge`` cell: KIND:LEVEL (a number, or a predicate NAME/ARITY)
-_KNOWLEDGE = re.compile(r"[a-z][a-z_]{0,39}:(-?[0-9][0-9.e+-]{0,30}|[a-z][A-Za-z0-9_]{0,99}/\d{1,2})")
+_KNOWLEDGE = re.compile(r"[a-z][a-z_]{0,39}:"
+                        r"(-?[0-9][0-9.e+-]{0,30}|[a-z][A-Za-z0-9_]{0,99}/\d{1,2})")
 #: columns of older exports under the name they have now: a deployment's outcome columns said
 #: ``crash`` where the outcome (and every training column) says ``failure``
 LEGACY = {f"deploy_{kind}crash{s}": f"deploy_{kind}failure{s}"

@@ -10,11 +10,14 @@ level and the kind's behaviour version) and is deterministic under the trial's s
   whose heads would sum past 1 is scaled back to sum 1 (a choice stays a distribution), so a
   disjunction that is already a whole distribution (the gridworld's uniform obstacle move)
   is unchanged by δ > 0 and leaves mass to "no move" for δ < 0. A probability bound at
-  grounding (``P::h :- t(P)``) is shifted by the same formula in the body;
+  grounding (``P::h :- t(P)``) is shifted by the same formula in the body; a disjunction
+  whose probabilities are bound at grounding is left as it is (its sum could not be kept
+  at most 1);
 - ``conservative:δ`` (δ ≥ 0) — the answers of every undesirable label (indicator < 0)
   inflated on the logit scale by δ: risk-averse rules (0 and 1 stay where they are);
 - ``incomplete:f`` — a fraction f of the pack's world rules and facts dropped (declarations,
-  what they use and the labels' own clauses apart), in one order fixed by the pack's hash, so the rules missing at f are among those missing at any larger f;
+  what they use and the labels' own clauses apart), in one order fixed by the pack's hash,
+  so the rules missing at f are among those missing at any larger f;
   ``incomplete:NAME/ARITY`` drops every clause of one predicate (one hazard kind, or one
   label's definition). A predicate left without clauses is defined empty;
 - ``noisy:q`` — sensor dropout and ghosts: each of the pack's declared input atoms
@@ -270,37 +273,46 @@ class Noisy(Kind):
 
 
 class NoisyPerception:
-    """An adapter seen through a noisy sensor (see :class:`Noisy`)."""
+    """An adapter seen through a noisy sensor (see :class:`Noisy`). Per query it draws one
+    uniform number per reported fact, then one per universe atom, from its own generator: a
+    fact of the universe (or, without one, any fact but a key's) is lost where its draw is
+    below q, an absent universe atom appears (after the kept facts, in universe order) where
+    its draw is."""
 
     def __init__(self, adapter, pack, q: float, seed: int):
         self.inner, self.q = adapter, float(q)
         self.universe = tuple(pack.inputs)
-        self._universe = set(self.universe)
+        self._where = {atom: k for k, atom in enumerate(self.universe)}
+        self._ghosts = [atom + "." for atom in self.universe]
         self._keys = {name for name, _ in pack.keys}
+        #: each fact's text -> its universe index; -1: read as it is; -2: noisy, no universe
+        self._seen: dict[str, int] = {}
         self.rng = np.random.default_rng([int(seed), Noisy.SALT])
 
-    @staticmethod
-    def _atom(fact: str) -> str:
-        text = "".join(fact.split())
-        return text[:-1] if text.endswith(".") else text
+    def _index(self, fact: str) -> int:
+        found = self._seen.get(fact)
+        if found is None:
+            text = "".join(fact.split())
+            plain = (text[:-1] if text.endswith(".") else text).split("::", 1)[-1]
+            if self.universe:
+                found = self._where.get(plain, -1)
+            else:
+                found = -1 if plain.split("(", 1)[0] in self._keys else -2
+            self._seen[fact] = found
+        return found
 
     def __call__(self, env, action):
         facts = list(self.inner(env, action))
-        draws = self.rng.random(len(facts) + len(self.universe))
-        kept, present = [], set()
+        n = len(facts)
+        lost = self.rng.random(n + len(self.universe)) < self.q
+        kept, present = [], np.zeros(len(self.universe), dtype=bool)
         for k, fact in enumerate(facts):
-            atom = self._atom(fact)
-            plain = atom.split("::", 1)[-1]
-            noisy = (plain in self._universe if self._universe
-                     else plain.split("(", 1)[0] not in self._keys)
-            if noisy:
-                present.add(plain)
-                if draws[k] < self.q:
-                    continue
-            kept.append(fact)
-        for j, atom in enumerate(self.universe, start=len(facts)):
-            if atom not in present and draws[j] < self.q:
-                kept.append(atom + ".")
+            where = self._index(fact)
+            if where >= 0:
+                present[where] = True
+            if where == -1 or not lost[k]:
+                kept.append(fact)
+        kept += [self._ghosts[j] for j in np.flatnonzero(lost[n:] & ~present)]
         return kept
 
 
@@ -332,7 +344,8 @@ class Degradation:
         return None if not record else cls(record["kind"], record["level"])
 
     def __str__(self) -> str:
-        level = self.level if isinstance(self.level, str) else f"{self.level:g}"
+        # 12 digits: two levels that differ are two labels (and two planned arms)
+        level = self.level if isinstance(self.level, str) else f"{self.level:.12g}"
         return f"{self.kind}:{level}"
 
     @property

@@ -258,3 +258,29 @@ def test_the_page_recovers_a_known_break_even_and_the_more_graceful_method():
     text = "\n".join(page.section_markdown(("gridworld-intermediate", "ppo", "{}", "smoke",
                                             16384), df, None))
     assert "| dio β=1 | noisy:0.05 | -0.500 |" in text and "as shipped" in text
+
+
+def test_the_noisy_sensor_is_the_channel_its_docstring_states(grid):
+    """Against a plain reading of the rule (one draw per fact, then per universe atom): the
+    same facts, in the same order, for the same seed."""
+    from dio_bench.knowledge import Noisy
+
+    s, oracle, _ = grid
+    env = s.env()
+    env.reset(seed=4)
+    universe = list(oracle.pack.inputs)
+    rng = np.random.default_rng([11, Noisy.SALT])
+    sensor = NoisyPerception(s.adapter, oracle.pack, 0.2, 11)
+    for step in range(300):
+        action = step % 4
+        true = s.adapter(env.unwrapped, action)
+        draws = rng.random(len(true) + len(universe))
+        present = {f.rstrip(".") for f in true if f.rstrip(".") in universe}
+        want = [f for k, f in enumerate(true)
+                if f.rstrip(".") not in universe or draws[k] >= 0.2]
+        want += [a + "." for j, a in enumerate(universe)
+                 if a not in present and draws[len(true) + j] < 0.2]
+        assert sensor(env.unwrapped, action) == want
+        _, _, done, trunc, _ = env.step(action)
+        if done or trunc:
+            env.reset(seed=step)

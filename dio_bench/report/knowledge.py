@@ -23,8 +23,9 @@ from dio_bench.names import SECTION
 from dio_bench.report import stats
 from dio_bench.report.leaderboard import METRICS, by_seed, family_keys, holm_by
 
-#: the page's file name in the leaderboards folder
+#: the page's file name in the leaderboards folder, and the experiment that plans its study
 PAGE = "knowledge-quality.md"
+STUDY = "knowledge-quality"
 #: the key of a method's arm without its degradation
 ARM = ["method", "rules", "alpha", "tau"]
 
@@ -301,12 +302,22 @@ def page(df: pd.DataFrame, header: str, out: Path | None = None) -> str:
     from dio_bench.knowledge import KINDS
     from dio_bench.report.publish import page_path
 
+    from dio_bench import experiments
+    from dio_bench.experiments.estimate import estimate, total
+    from dio_bench.report.publish import WORKERS
+
     r = rules()
     degraded = df[df["knowledge"] != ""] if "knowledge" in df.columns else df.iloc[0:0]
+    study = total(estimate(experiments.cells(STUDY), df))
+    left = (f"; {study.pending} pending, {study.time_left(WORKERS)} at {WORKERS} workers "
+            "(priced by the finished trials' wall times): an interim look"
+            if study.pending else " (complete)")
     parts = ["# How good must the rules be? Knowledge quality", "", header, "",
              f"- **analysis plan**: {plan().cite()}; the study's rules: "
              f"{', '.join(f'{k} `{compact(v)}`' for k, v in r.items())}",
-             f"- **degraded trials**: {len(degraded)}", "",
+             f"- **the study** (`dio-bench run {STUDY}`, `dio_bench/experiments/experiments.yml`):"
+             f" {study.done} of its {study.planned} trials done{left}",
+             f"- **degraded trials in this export**: {len(degraded)}", "",
              "Each degraded arm reads its rule pack (or perceives its facts) made worse by "
              "`--knowledge KIND:LEVEL`, and is placed at the pack's measured skill: "
              "`dio-bench check`'s calibration of the degraded pack on the scenario, pooled over "
