@@ -42,7 +42,7 @@ from dio_bench.experiments.analysis import plan
 #: mean's bootstrap and t intervals near 85-88% even at 20 seeds). Below it a cell shows the
 #: estimate without an interval rather than one that is not a 95% interval.
 SHOWN_FROM: dict[str, int | None] = {"iqm": 10, "mean": None, "hodges-lehmann": 6,
-                                     "improvement": 10}
+                                     "improvement": 6}
 REQUIRED_COVERAGE = 0.93
 
 REPS = 2000
