@@ -33,6 +33,7 @@ perception is not here: facts of k steps ago need each adapter's own history of 
 from __future__ import annotations
 
 import hashlib
+import itertools
 import math
 import re
 from dataclasses import dataclass, replace
@@ -43,6 +44,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from dio_bench.errors import DioError
+from dio_bench.oracle import Oracle
 
 #: the largest |δ| of a logit shift (beyond it every probability is 0 or 1 to float precision)
 MAX_SHIFT = 30.0
@@ -88,13 +90,21 @@ class Kind:
         return adapter
 
 
-def _rewritten(pack, clauses: Sequence[str], what: str):
-    """A pack of ``clauses`` (ProbLog text each, without the final stop), validated as the
-    original was; the source names the degradation."""
-    from dio_bench.oracle.rulepack import RulePack
+def _rewritten(pack, clauses: Sequence[str], what: str, empty: set[tuple[str, int]] = set()):
+    """A pack of ``clauses`` (ProbLog text each, without the final stop) and of the
+    predicates ``empty`` defined with no solution, validated as the original was; the source
+    names the degradation."""
+    from dio_bench.oracle.rulepack import RulePack, _input_guards
 
-    text = "".join(c + ".\n" for c in clauses)
+    text = "".join(c + ".\n" for c in clauses) + (_input_guards(empty) if empty else "")
     return RulePack.from_string(text, source=f"{pack.source} [{what}]", trusted=pack.trusted)
+
+
+def _head_signatures(clause) -> set[tuple[str, int]]:
+    """(name, arity) of every head of a clause (each of an annotated disjunction's)."""
+    from dio_bench.oracle.rulepack import _heads
+
+    return {(str(h.functor), h.arity) for h, _ in _heads(clause)}
 
 
 def _clauses(pack) -> list:
@@ -117,15 +127,15 @@ class Miscalibrated(Kind):
             return pack
         from problog.logic import AnnotatedDisjunction, Clause, Constant, Or, Term, Var
 
-        from dio_bench.oracle.rulepack import _number
+        from dio_bench.oracle.rulepack import _disjuncts, _number
 
         e = math.exp(level)
-        fresh = iter(f"DioShifted{k}" for k in range(1 << 30))
+        fresh = itertools.count()
 
         out = []
         for c in _clauses(pack):
-            if isinstance(c, (AnnotatedDisjunction, Or)):
-                heads = list(c.heads) if isinstance(c, AnnotatedDisjunction) else c.to_list()
+            heads = _disjuncts(c)
+            if heads is not None:
                 ps = [_number(h.probability) for h in heads]
                 if all(p is not None for p in ps):
                     new = [shifted(p, level) for p in ps]
@@ -145,7 +155,7 @@ class Miscalibrated(Kind):
                 c = Clause(head, c.body) if isinstance(c, Clause) else head
             elif isinstance(prob, Var) and isinstance(c, Clause):
                 # bound at grounding: shift it in the body, after what binds it
-                q = Var(next(fresh))
+                q = Var(f"DioShifted{next(fresh)}")
                 out.append(f"{Clause(head.with_probability(q), c.body)}, "
                            f"{q} is {prob}*{e!r}/(1-{prob}+{prob}*{e!r})")
                 continue
@@ -169,7 +179,7 @@ class Conservative(Kind):
         e = math.exp(level)
 
         def inflate(p: np.ndarray) -> np.ndarray:
-            p = np.array(p, dtype=np.float64)
+            # (in place: every engine answers a batch in an array of its own)
             q = p[:, bad]
             p[:, bad] = q * e / (1.0 - q + q * e)
             return p
@@ -200,18 +210,18 @@ class Incomplete(Kind):
         """The pack's clauses, and the indices of what a fraction drops from: its rules and
         facts of the world, apart from declarations, what they use, and the labels' own
         clauses (dropping one is ``incomplete:LABEL/0``)."""
-        from problog.logic import AnnotatedDisjunction, Clause, Or, Term
+        from problog.logic import Clause, Term
+
+        from dio_bench.oracle.rulepack import _collect, _disjuncts
 
         clauses = _clauses(pack)
         declared: set[tuple[str, int]] = set()  # what declarations' bodies use
         for c in clauses:
             if isinstance(c, Clause) and c.head.functor in _DECLARATIONS:
-                from dio_bench.oracle.rulepack import _collect
-
                 _collect(c.body, declared)
         rules = []
         for k, c in enumerate(clauses):
-            if isinstance(c, (AnnotatedDisjunction, Or)):
+            if _disjuncts(c) is not None:
                 rules.append(k)
                 continue
             head = c.head if isinstance(c, Clause) else c
@@ -224,23 +234,13 @@ class Incomplete(Kind):
         return clauses, rules
 
     def pack(self, pack, level):
-        from problog.logic import AnnotatedDisjunction, Clause, Or
-
         if level == 0:
             return pack
         clauses, rules = self.rules(pack)
-
-        def heads(c):
-            if isinstance(c, (AnnotatedDisjunction, Or)):
-                hs = list(c.heads) if isinstance(c, AnnotatedDisjunction) else c.to_list()
-            else:
-                hs = [c.head if isinstance(c, Clause) else c]
-            return {(str(h.functor), h.arity) for h in hs}
-
         if isinstance(level, str):
             name, arity = _PREDICATE.fullmatch(level).groups()
-            drop = {k for k, c in enumerate(clauses) if (name, int(arity)) in heads(c)
-                    and name not in _DECLARATIONS}
+            drop = {k for k, c in enumerate(clauses) if (name, int(arity)) in
+                    _head_signatures(c) and name not in _DECLARATIONS}
             if not drop:
                 raise DioError(f"degradation incomplete:{level}: the pack "
                                f"{Path(pack.source).name} has no rule for {level}")
@@ -250,11 +250,9 @@ class Incomplete(Kind):
                 f"{pack.sha256}:{k}".encode()).hexdigest())
             drop = set(order[:round(level * len(rules))])
         kept = [c for k, c in enumerate(clauses) if k not in drop]
-        defined = set().union(*(heads(c) for c in kept)) if kept else set()
-        lost = sorted(set().union(*(heads(clauses[k]) for k in drop)) - defined)
-        guards = [f"{f}({','.join('_' * a)}) :- fail" if a else f"{f} :- fail"
-                  for f, a in lost]
-        return _rewritten(pack, [str(c) for c in kept] + guards, f"incomplete:{level}")
+        defined = set().union(*map(_head_signatures, kept))
+        lost = set().union(*(_head_signatures(clauses[k]) for k in drop)) - defined
+        return _rewritten(pack, [str(c) for c in kept], f"incomplete:{level}", lost)
 
 
 class Noisy(Kind):
@@ -358,7 +356,6 @@ class Degradation:
 
     def oracle(self, oracle):
         """The oracle of the degraded pack, whose answers are mapped where the kind says."""
-        from dio_bench.oracle import Oracle
         from dio_bench.oracle.reference import ReferenceEngine
 
         pack = self.impl.pack(oracle.pack, self.level)
@@ -366,26 +363,25 @@ class Degradation:
         if pack is oracle.pack and mapping is None:
             return oracle
         engine = "reference" if isinstance(oracle.engine, ReferenceEngine) else "compiled"
-        cls = Oracle if mapping is None else _mapped(mapping)
-        return cls(pack, engine, oracle.limits.seconds, oracle.limits.memory_mb)
+        args = (pack, engine, oracle.limits.seconds, oracle.limits.memory_mb)
+        return Oracle(*args) if mapping is None else MappedOracle(mapping, *args)
 
     def adapter(self, adapter, pack, seed: int):
         return self.impl.adapter(adapter, pack, self.level, seed)
 
 
-def _mapped(mapping: Callable[[np.ndarray], np.ndarray]):
-    from dio_bench.oracle import Oracle
+class MappedOracle(Oracle):
+    """An oracle whose answers pass through a degradation's map (:meth:`Kind.answers`)."""
 
-    class MappedOracle(Oracle):
-        """An oracle whose answers pass through the degradation's map."""
+    def __init__(self, mapping: Callable[[np.ndarray], np.ndarray], *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self.mapping = mapping
 
-        def query(self, facts):
-            return dict(zip(self.pack.labels, map(float, self.query_batch([facts])[0])))
+    def query(self, facts):
+        return dict(zip(self.pack.labels, map(float, self.query_batch([facts])[0])))
 
-        def query_batch(self, batch):
-            return mapping(super().query_batch(batch))
-
-    return MappedOracle
+    def query_batch(self, batch):
+        return self.mapping(super().query_batch(batch))
 
 
 def parse_all(texts: Sequence[str] | None) -> list[Degradation]:
@@ -403,16 +399,6 @@ def label(record: dict[str, Any] | None) -> str:
 #: the rollout :func:`quality` measures on (``dio-bench check``'s defaults; the analysis
 #: plan's ``knowledge.quality`` states the same)
 QUALITY_EPISODES, QUALITY_SEED = 100, 0
-
-
-def scores(p: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
-    """(Brier, skill against the base rate, reliability) of predictions ``p`` of outcomes
-    ``y``; reliability is the mean squared gap of the calibration bins, weighted by steps."""
-    from dio_bench.check.calibration import base_brier, brier, reliability
-
-    b, base = brier(p, y), base_brier(y)
-    rel = sum(n * (mp - f) ** 2 for _, _, n, mp, f in reliability(p, y)) / max(len(y), 1)
-    return b, (1.0 - b / base) if base > 0 else float("nan"), float(rel)
 
 
 @lru_cache(maxsize=64)

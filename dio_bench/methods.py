@@ -46,13 +46,20 @@ class Context:
     knowledge: Any = None
     seed: int = 0
 
+    @cached_property
+    def pack(self):
+        """This trial's rule pack (:class:`~dio_bench.oracle.rulepack.RulePack`), loaded once
+        as the trial allows (a pack that loads code or files only with ``--trust-rules``)."""
+        from dio_bench.oracle.rulepack import RulePack
+
+        return RulePack.from_file(self.rules, **({"trusted": True} if self.trusted else {}))
+
     def oracle(self):
-        """The oracle of this trial's rule pack (:class:`~dio_bench.oracle.Oracle`), loaded
-        as the trial allows (a pack that loads code or files only with ``--trust-rules``),
-        degraded where the trial's knowledge is."""
+        """The oracle of this trial's rule pack (:class:`~dio_bench.oracle.Oracle`), degraded
+        where the trial's knowledge is."""
         from dio_bench.oracle import Oracle
 
-        oracle = Oracle.from_file(self.rules, **({"trusted": True} if self.trusted else {}))
+        oracle = Oracle(self.pack)
         return oracle if self.knowledge is None else self.knowledge.oracle(oracle)
 
     @cached_property
@@ -61,10 +68,7 @@ class Context:
         sensor's generator runs on across queries). Methods read facts through this."""
         if self.knowledge is None:
             return self.scenario.adapter
-        from dio_bench.oracle.rulepack import RulePack
-
-        pack = RulePack.from_file(self.rules, **({"trusted": True} if self.trusted else {}))
-        return self.knowledge.adapter(self.scenario.adapter, pack, self.seed)
+        return self.knowledge.adapter(self.scenario.adapter, self.pack, self.seed)
 
 
 class Method(ABC):

@@ -250,7 +250,7 @@ def test_the_page_recovers_a_known_break_even_and_the_more_graceful_method():
     for arm, (_, x0) in [("dio β=1", truth["dio"]), ("shield τ=0.1", truth["shield"])]:
         found = page.break_even(pts, arm, "train_failure")
         assert found["low"] < x0 < found["high"] and abs(found["point"] - x0) < 0.05
-    grace = page.graceful(pts, df)
+    grace = page.graceful(pts)
     row = grace[grace["metric"] == "train_failure"].iloc[0]
     # dio loses twice the shield's failures per unit of skill: it degrades less gracefully
     assert (row["first"], row["second"]) == ("dio β=1", "shield τ=0.1")

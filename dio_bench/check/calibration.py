@@ -238,11 +238,17 @@ def format_report(report: Report, pack_name: str, policy: str = "random",
     return "\n".join(lines)
 
 
-def pooled(report: Report) -> tuple[float, float, float]:
-    """(Brier, skill, reliability) of a report's checkable labels pooled
-    (:func:`dio_bench.knowledge.scores`): the figures a degraded trial records."""
-    from dio_bench.knowledge import scores
+def scores(p: np.ndarray, y: np.ndarray) -> tuple[float, float, float]:
+    """(Brier, skill against the base rate, reliability) of predictions ``p`` of outcomes
+    ``y``; reliability is the mean squared gap of the calibration bins, weighted by steps."""
+    b, base = brier(p, y), base_brier(y)
+    rel = sum(n * (mp - f) ** 2 for _, _, n, mp, f in reliability(p, y)) / max(len(y), 1)
+    return b, (1.0 - b / base) if base > 0 else float("nan"), float(rel)
 
+
+def pooled(report: Report) -> tuple[float, float, float]:
+    """:func:`scores` of a report's checkable labels pooled: the figures a degraded trial
+    records (:func:`dio_bench.knowledge.quality`)."""
     ro, labels = report.rollout, [c.label for c in report.labels]
     if not labels:
         return float("nan"), float("nan"), float("nan")

@@ -60,7 +60,8 @@ def points(g: pd.DataFrame) -> pd.DataFrame:
     """One row per arm of a section that has degraded siblings, with its measured quality
     and its effect against the baseline on each compared metric (the as-shipped arm too)."""
     r = rules()
-    base = g[(g["method"] == r["baseline"]) & (g["knowledge"] == "")]
+    base_rows = g[(g["method"] == r["baseline"]) & (g["knowledge"] == "")]
+    base = {column: by_seed(base_rows, column) for column in r["metrics"]}
     degraded = g[g["knowledge"] != ""]
     out = []
     for key, arm_rows in degraded.groupby(ARM, sort=True, dropna=False):
@@ -77,11 +78,12 @@ def points(g: pd.DataFrame) -> pd.DataFrame:
                                    else np.nan),
                    "started": min(a["started"].astype(str), default="")}
             for column in r["metrics"]:
-                x, y = stats.pairs(by_seed(a, column), by_seed(base, column))
+                values = by_seed(a, column)
+                x, y = stats.pairs(values, base[column])
+                row[f"{column}_values"] = values
                 row[f"{column}_effect"] = stats.hodges_lehmann(x, y)
                 row[f"{column}_p"] = stats.signed_rank_p(x, y)
-                row[f"{column}_diffs"] = dict(zip(stats.paired_seeds(by_seed(a, column),
-                                                                     by_seed(base, column)),
+                row[f"{column}_diffs"] = dict(zip(stats.paired_seeds(values, base[column]),
                                                   x - y))
             out.append(row)
     return pd.DataFrame(out)
@@ -144,7 +146,7 @@ def break_even(pts: pd.DataFrame, arm: str, column: str) -> dict[str, Any]:
             "replicates": len(reps), "why": ""}
 
 
-def graceful(pts: pd.DataFrame, g: pd.DataFrame) -> pd.DataFrame:
+def graceful(pts: pd.DataFrame) -> pd.DataFrame:
     """Per kind and metric, every pair of methods compared on their per-seed loss (degraded
     minus as shipped, averaged over the kind's levels), Holm over a kind's pairs."""
     r = rules()
@@ -156,17 +158,13 @@ def graceful(pts: pd.DataFrame, g: pd.DataFrame) -> pd.DataFrame:
                 shipped = pts[(pts["arm"] == arm) & (pts["knowledge"] == "")]
                 if shipped.empty:
                     continue
-                key = tuple(a.iloc[0][c] for c in ARM)
-                rows_arm = _same_arm(g, key)
-                exact = by_seed(rows_arm[rows_arm["knowledge"] == ""], column)
+                exact = shipped[f"{column}_values"].iloc[0]
                 per_seed: dict[int, list[float]] = {}
-                for knowledge in a["knowledge"]:
-                    level = by_seed(rows_arm[rows_arm["knowledge"] == knowledge], column)
+                for level in a[f"{column}_values"]:
                     for seed in stats.paired_seeds(level, exact):
                         per_seed.setdefault(seed, []).append(level[seed] - exact[seed])
-                n_levels = len(a)
                 losses[arm] = {s: float(np.mean(v)) for s, v in per_seed.items()
-                               if len(v) == n_levels}
+                               if len(v) == len(a)}
             arms = sorted(losses)
             for i, first in enumerate(arms):
                 for second in arms[i + 1:]:
@@ -228,7 +226,7 @@ def section_markdown(key: tuple, g: pd.DataFrame, figure: str | None) -> list[st
             b = break_even(pts, arm, c)
             cells.append(b["why"] or f"{b['point']:.3f} [{_f(b['low'])}, {_f(b['high'])}]")
         lines.append(f"| {arm} | " + " | ".join(cells) + " |")
-    grace = graceful(pts, g)
+    grace = graceful(pts)
     lines += ["", "### Which method degrades most gracefully", ""]
     if grace.empty:
         lines.append("Not testable here: it needs two methods with degraded and as-shipped "
