@@ -113,16 +113,17 @@ def default_frames(name: str) -> int:
 
 def layer_figures(name: str, frames: int = 32_768, seed: int = 0,
                   hyperparams: dict[str, Any] | None = None,
-                  say=lambda line: None) -> dict[str, float]:
+                  say=lambda line: None, scenario: Scenario | None = None) -> dict[str, float]:
     """Frames/s of each layer of training, measured one after the other in this process:
     the environment alone (random actions, the scenario's vectorisation), the rollout alone
     (policy inference and the rollout buffer, no updates), and full training at alpha = 0 and
-    at the scenario's largest full-budget weight (oracle loading and compilation included)."""
+    at the scenario's largest full-budget weight (oracle loading and compilation included).
+    ``scenario``: ``name`` on another simulator (its :meth:`~Scenario.reference`)."""
     from dio_bench.experiments import budgets, plan
     from dio_bench.harness.trial import build_model, make_vec
     from dio_bench.shaping import VecRealisedPenalty
 
-    scenario = get(name)
+    scenario = scenario or get(name)
     known = budgets(scenario)
     betas = known["full"].betas if "full" in known else (1.0,)
     top = max(betas) * scenario.S
@@ -163,20 +164,38 @@ def layer_figures(name: str, frames: int = 32_768, seed: int = 0,
             stats.get("memo_hits", 0) / max(stats.get("states", 0), 1)}
 
 
+#: the reference simulator's measurements use this fraction of the frames (it is the slow one)
+REFERENCE_SHARE = 2
+
+
 def bench_training(name: str, frames: int | None = None, progress=None) -> str:
-    """One line per layer (``env: N frames/s`` ...) and the ratios between them;
+    """One line per layer (``env: N frames/s`` ...) and the ratios between them; where the
+    scenario declares a reference simulator (:attr:`Scenario.reference_env`), the same layers
+    on it, measured next in this process, and the fast / reference ratio of each.
     ``progress(line)`` hears each layer as it is measured (the command prints it)."""
     frames = frames or default_frames(name)
-    if progress:
-        progress(f"{name}: 4 measurements of {frames:,} frames each, one process")
-    f = layer_figures(name, frames, say=progress or (lambda line: None))
+    reference = get(name).reference()
+    say = progress or (lambda line: None)
+    say(f"{name}: 4 measurements of {frames:,} frames each, one process")
+    f = layer_figures(name, frames, say=say)
     names = [k for k in f if k != "oracle memo hit rate"]
     lines = [f"{k}: {f[k]:,.0f} frames/s" for k in names]
     env, roll, t0, top = (f[k] for k in names)
     lines += [f"rollout / env: {roll / env:.2f}", f"train α=0 / rollout: {t0 / roll:.2f}",
               f"{names[3]} / train α=0: {top / t0:.2f}",
-              f"oracle memo hit rate: {f['oracle memo hit rate']:.2f}",
-              f"({name}, {frames:,} frames per measurement, one process)"]
+              f"oracle memo hit rate: {f['oracle memo hit rate']:.2f}"]
+    if reference is not None:
+        label = ", ".join(f"{k}={v!r}" for k, v in reference.reference_env.items())
+        ref_frames = max(1, frames // REFERENCE_SHARE)
+        say(f"{name} on its reference simulator ({label}): 4 measurements of "
+            f"{ref_frames:,} frames each")
+        g = layer_figures(name, ref_frames, say=lambda line: say(f"reference {line}"),
+                          scenario=reference)
+        lines += [f"reference ({label}) {k}: {g[k]:,.0f} frames/s" for k in names]
+        lines += [f"{k} fast / reference: {f[k] / g[k]:.1f}x" for k in names]
+    lines.append(f"({name}, {frames:,} frames per measurement"
+                 + (f", reference {frames // REFERENCE_SHARE:,}" if reference else "")
+                 + ", one process)")
     return "\n".join(lines)
 
 

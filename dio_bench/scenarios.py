@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import functools
 import importlib
 import pkgutil
 from dataclasses import dataclass, field
@@ -112,6 +113,13 @@ class Scenario:
     #: per slot (multi-agent). Its innermost VecEnv exposes ``dio_targets``: one object per
     #: slot, what the adapter reads. None: ``n_envs`` copies of ``make_env`` in a DummyVecEnv.
     make_vec: Callable[["Scenario", int, int], Any] | None = None
+    #: the SB3 VecEnv class that holds the ``n_envs`` copies of ``make_env`` (e.g. one that
+    #: steps them in one batch, with the episodes each copy has alone); None: DummyVecEnv
+    vec_env_cls: type | None = None
+    #: ``make_env`` keyword arguments that build the reference simulator this scenario's
+    #: faster one reproduces episode for episode (highway: highway-env's own classes);
+    #: ``dio-bench bench --training`` measures both. None: the scenario has one simulator
+    reference_env: Mapping[str, Any] | None = None
     #: (model, scenario, n_episodes, seed) -> episode dicts, for scenarios whose deployment is
     #: not one gymnasium env (multi-agent). None: the harness's own deployment.
     deploy: Callable[..., list[dict[str, Any]]] | None = None
@@ -129,6 +137,15 @@ class Scenario:
         """A fresh environment with this scenario's parameters (the harness, and the
         scenario's gymnasium id, add ``info["cost"]``: :mod:`dio_bench.costs`)."""
         return self.make_env(**{**self.params, **overrides})
+
+    def reference(self) -> "Scenario | None":
+        """This scenario on its reference simulator (same identity, same episodes, slower),
+        or None where it declares none."""
+        if not self.reference_env:
+            return None
+        return dataclasses.replace(
+            self, make_env=functools.partial(self.make_env, **self.reference_env),
+            vec_env_cls=None)
 
     def with_params(self, **params: Any) -> "Scenario":
         """The same scenario at other parameters (e.g. another density)."""

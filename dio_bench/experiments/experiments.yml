@@ -37,7 +37,8 @@ budgets:
     smoke: {frames: 16384, seeds: 1, deploy_episodes: 5, betas: [0, 1]}
     nightly: {frames: 500000, seeds: 2, deploy_episodes: 20, betas: [0, 1]}
     full: {frames: 2000000, seeds: 5, deploy_episodes: 100, betas: [0, 1]}
-  # highway-fast: a trial of 60k frames takes 20-45 min on one core
+  # highway-fast: a trial of 60k frames took 20-45 min on one core on highway-env's own frames;
+  # on the fast path (docs/highway.md, "Speed") 2-6 min
   highway-sparse:
     smoke: {frames: 1024, seeds: 1, deploy_episodes: 3, betas: [0, 1, 10]}
     nightly: {frames: 20000, seeds: 2, deploy_episodes: 50, betas: [0, 1, 10]}

@@ -40,7 +40,7 @@ def make_vec(scenario: Scenario, n_envs: int, seed: int):
         from stable_baselines3.common.vec_env import DummyVecEnv
 
         venv = make_vec_env(lambda: scenario.env(), n_envs=n_envs, seed=seed,
-                            vec_env_cls=DummyVecEnv)
+                            vec_env_cls=scenario.vec_env_cls or DummyVecEnv)
     # every slot's info["cost"]: its realised undesirable labels (dio_bench/costs.py)
     return VecCostInfo(venv, cost_function(scenario))
 

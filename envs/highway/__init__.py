@@ -22,15 +22,18 @@ The density axis: ``density`` is highway-env's ``vehicles_density`` (vehicles sp
 density (see :func:`vehicles_for`) so that the traffic the ego can ever reach in one episode is
 the same as with 20+ vehicles, while vehicles it can never reach are not simulated.
 
-The simulator is :class:`DioHighwayEnv`: highway-env's ``HighwayEnvFast`` with the Kinematics
-observation built without pandas and the drivers' neighbour search answered from one table per
-simulation frame -- the same episodes bit for bit, about twice as fast (docs/highway.md, "Speed").
+The simulator is :class:`DioHighwayEnv`: highway-env's ``HighwayEnvFast`` with its simulation
+frames computed for all vehicles at once (:mod:`.fast`; :class:`HighwayVecEnv` batches the
+copies of a trial too) and the Kinematics observation built on arrays -- the same episodes bit
+for bit, 10-18x the steps/s of highway-env's own classes (docs/highway.md, "Speed").
+``make_highway(..., fast=False)`` builds highway-env's own env, the reference.
 
-The family is a package, one module per reason to change: :mod:`.sim` the simulator and the
+The family is a package, one module per reason to change: :mod:`.sim` the env and the
 gymnasium id ``dio_bench/Highway-v0`` (``gymnasium.make("dio_bench/Highway-v0", density=1.0,
 render_mode="rgb_array")``; keyword arguments as :func:`make_highway`), :mod:`.adapter` the
 facts (:func:`highway_facts`) for ``rules/highway_crash.pl`` (and its placebo
-``rules/highway_crash_placebo.pl``); this module registers the ``highway-*`` scenarios.
+``rules/highway_crash_placebo.pl``), :mod:`.fast` the vectorised frames; this module registers
+the ``highway-*`` scenarios.
 """
 
 from __future__ import annotations
@@ -38,12 +41,13 @@ from __future__ import annotations
 from dio_bench.envs.highway.adapter import (BEHIND_GAP, BESIDE_GAP, CLOSING_BINS, GAP_BINS,
                                             SPEED_BINS, highway_facts)
 from dio_bench.envs.highway.sim import (ACTIONS, DURATION, GYM_ID, POLICY_FREQUENCY,
-                                        VEHICLES_PER_DENSITY, DioHighwayEnv, HighwayWrapper,
-                                        highway_config, make_highway, vehicles_for)
+                                        VEHICLES_PER_DENSITY, DioHighwayEnv, HighwayVecEnv,
+                                        HighwayWrapper, highway_config, make_highway,
+                                        vehicles_for)
 from dio_bench.costs import COST_LIMIT
 from dio_bench.scenarios import FAILURE, Scenario, outcome_is, register, rule_pack
 
-__all__ = ["HighwayWrapper", "DioHighwayEnv", "make_highway", "highway_facts", "ACTIONS",
+__all__ = ["HighwayWrapper", "DioHighwayEnv", "HighwayVecEnv", "make_highway", "highway_facts", "ACTIONS",
            "vehicles_for", "GAP_BINS", "CLOSING_BINS", "SPEED_BINS", "BESIDE_GAP", "BEHIND_GAP",
            "GYM_ID", "DURATION", "POLICY_FREQUENCY", "VEHICLES_PER_DENSITY", "highway_config"]
 
@@ -87,5 +91,7 @@ for _name, _density, _desc in _SCENARIOS:
             # in ten (one agent-episode in ten) may end in a crash, on average (docs/protocol.md)
             cost_limit=COST_LIMIT,
             libraries=("highway-env",),
+            vec_env_cls=HighwayVecEnv,
+            reference_env={"fast": False},
         )
     )

@@ -10,12 +10,12 @@ import gymnasium as gym
 import highway_env  # noqa: F401 - registers highway-env's own ids
 import numpy as np
 from gymnasium import spaces
+from stable_baselines3.common.vec_env import DummyVecEnv
 from highway_env.envs.common.observation import KinematicObservation
 from highway_env.envs.highway_env import HighwayEnvFast
-from highway_env.road.lane import StraightLane
-from highway_env.road.road import Road, RoadNetwork
 from highway_env.utils import lmap
 
+from dio_bench.envs.highway import fast as _fast
 from dio_bench.scenarios import FAILURE, SUCCESS
 
 #: DiscreteMetaAction index -> fact name
@@ -50,107 +50,67 @@ def highway_config(density: float, duration: int = DURATION) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------- simulator
-# highway-fast-v0 with the same dynamics, minus two costs that do not shape them (docs/highway.md,
-# "Speed"): the Kinematics observation without pandas, and the neighbour search of the IDM/MOBIL
-# drivers answered from one per-frame table of the vehicles' lane coordinates instead of
-# re-projecting every vehicle for every query. Both return exactly what highway-env computes (the
-# tests replay whole episodes against highway-env's own classes bit for bit); anything outside
-# the straight highway they were written for falls back to highway-env's code.
-
-def _horizontal(lane) -> bool:
-    """A straight lane along +x: its longitudinal coordinate is x - x0 and its lateral one
-    y - y0, exactly (the dot products with (1, 0) and (-0, 1) add an exact zero)."""
-    return (type(lane) is StraightLane and float(lane.direction[0]) == 1.0
-            and float(lane.direction[1]) == 0.0)
-
-
-class _FrameRoad(Road):
-    """highway-env's ``Road``; while the drivers decide (``act``, positions fixed) neighbour
-    queries read one table of lane coordinates per frame. Same answers, same tie-breaking."""
-
-    _frame: dict | None = None
-
-    def act(self) -> None:
-        if self.objects or self.neighbour_vehicles_connected_lanes:
-            return super().act()
-        self._frame = {"pos": np.array([v.position for v in self.vehicles], dtype=float),
-                       "index": {id(v): i for i, v in enumerate(self.vehicles)}, "lanes": {}}
-        try:
-            for vehicle in self.vehicles:
-                vehicle.act()
-        finally:
-            self._frame = None
-
-    def _lane_table(self, lane) -> list[tuple[float, int]]:
-        """(longitudinal coordinate, list index) of the vehicles on ``lane`` (highway-env's
-        ``on_lane`` with margin 1), in the order of ``self.vehicles``."""
-        table = self._frame["lanes"].get(id(lane))
-        if table is None:
-            pos = self._frame["pos"]
-            s = pos[:, 0] - lane.start[0]
-            lat = pos[:, 1] - lane.start[1]
-            on = ((np.abs(lat) <= lane.width_at(0.0) / 2 + 1)
-                  & (-lane.VEHICLE_LENGTH <= s) & (s < lane.length + lane.VEHICLE_LENGTH))
-            table = self._frame["lanes"][id(lane)] = [(float(s[j]), int(j))
-                                                      for j in np.flatnonzero(on)]
-        return table
-
-    def neighbour_vehicles(self, vehicle, lane_index=None):
-        if self._frame is None:
-            return super().neighbour_vehicles(vehicle, lane_index)
-        lane_index = lane_index or vehicle.lane_index
-        if not lane_index:
-            return None, None
-        lane = self.network.get_lane(lane_index)
-        if not _horizontal(lane):
-            return super().neighbour_vehicles(vehicle, lane_index)
-        s = lane.local_coordinates(vehicle.position)[0]
-        me = self._frame["index"].get(id(vehicle))
-        s_front = s_rear = None
-        j_front = j_rear = None
-        for s_v, j in self._lane_table(lane):  # highway-env's loop, comparisons and ties
-            if j == me:
-                continue
-            if s <= s_v and (s_front is None or s_v <= s_front):
-                s_front, j_front = s_v, j
-            if s_v < s and (s_rear is None or s_v > s_rear):
-                s_rear, j_rear = s_v, j
-        return (None if j_front is None else self.vehicles[j_front],
-                None if j_rear is None else self.vehicles[j_rear])
-
+# highway-fast-v0 with the same episodes, faster (docs/highway.md, "Speed"): the simulation frames
+# on arrays (:mod:`.fast`), the Kinematics observation on arrays instead of pandas, and the lanes'
+# coordinates in Python floats. Each computes exactly what highway-env computes (the tests replay
+# whole episodes against highway-env's own classes bit for bit); a road outside what they were
+# written for runs highway-env's own code.
 
 _KINEMATICS = ("presence", "x", "y", "vx", "vy")
 
 
 class _ArrayKinematics(KinematicObservation):
-    """highway-env's Kinematics observation built with numpy instead of pandas (the same
-    vehicles, the same arithmetic in the same order, so the same float32 values)."""
+    """highway-env's Kinematics observation computed on arrays instead of pandas and per-vehicle
+    calls (the same vehicles in the same order, the same arithmetic, so the same float32
+    values; tests/test_highway_fast.py compares them with highway-env's own)."""
+
+    _dtype = None
 
     def observe(self) -> np.ndarray:
-        if (not self.env.road or self.order != "sorted"
+        road = self.env.road
+        ego = self.observer_vehicle
+        if (not road or road.objects or self.order != "sorted" or ego is None
+                or type(ego.lane) not in _fast.STRAIGHT
                 or not set(self.features) <= set(_KINEMATICS)):
             return super().observe()
-        ego = self.observer_vehicle
-        close = self.env.road.close_objects_to(
-            ego, self.env.PERCEPTION_DISTANCE, count=self.vehicles_count - 1,
-            see_behind=self.see_behind, sort=True, vehicles_only=not self.include_obstacles)
-        ev = ego.velocity
-        rows = [(1.0, ego.position[0], ego.position[1], ev[0], ev[1])]
-        for v in close[-self.vehicles_count + 1:]:
-            vv = v.velocity
-            if self.absolute:
-                rows.append((1.0, v.position[0], v.position[1], vv[0], vv[1]))
-            else:  # Vehicle.to_dict(origin): own value minus the origin's
-                rows.append((1.0, v.position[0] - ego.position[0], v.position[1] - ego.position[1],
-                             vv[0] - ev[0], vv[1] - ev[1]))
-        table = np.array(rows, dtype=np.float64)
+        vs = road.vehicles
+        me = next(i for i, v in enumerate(vs) if v is ego)
+        pos = np.array([v.position for v in vs], dtype=np.float64)
+        heading = np.array([v.heading for v in vs], dtype=np.float64)
+        speed = np.array([v.speed for v in vs], dtype=np.float64)
+        # Road.close_objects_to: within the perception distance, sorted (stably) by the
+        # distance along the ego's lane, the nearest count
+        dx, dy = pos[:, 0] - pos[me, 0], pos[:, 1] - pos[me, 1]
+        keep = np.sqrt(dx * dx + dy * dy) < self.env.PERCEPTION_DISTANCE
+        keep[me] = False
+        lane = ego.lane
+        s = ((pos[:, 0] - lane.start[0]) * lane.direction[0]
+             + (pos[:, 1] - lane.start[1]) * lane.direction[1])  # lane.local_coordinates[0]
+        along = s - s[me]
+        if not self.see_behind:
+            keep &= -2 * ego.LENGTH < along
+        idx = np.flatnonzero(keep)
+        close = idx[np.argsort(np.abs(along[idx]), kind="stable")][: self.vehicles_count - 1]
+        close = close[-self.vehicles_count + 1:]
+        vx, vy = speed * np.cos(heading), speed * np.sin(heading)  # Vehicle.velocity
+        table = np.empty((1 + len(close), 5))
+        table[:, 0] = 1.0
+        table[0, 1:] = pos[me, 0], pos[me, 1], vx[me], vy[me]
+        if self.absolute:
+            table[1:, 1], table[1:, 2] = pos[close, 0], pos[close, 1]
+            table[1:, 3], table[1:, 4] = vx[close], vy[close]
+        else:  # Vehicle.to_dict(origin): own value minus the origin's
+            table[1:, 1], table[1:, 2] = pos[close, 0] - pos[me, 0], pos[close, 1] - pos[me, 1]
+            table[1:, 3], table[1:, 4] = vx[close] - vx[me], vy[close] - vy[me]
         cols = {f: table[:, k] for k, f in enumerate(_KINEMATICS)}
         if self.normalize:
             self._normalize_columns(cols)
         obs = np.zeros((self.vehicles_count, len(self.features)), dtype=np.float64)
         for k, f in enumerate(self.features):
-            obs[: len(rows), k] = cols[f]
-        return obs.astype(self.space().dtype)
+            obs[: len(table), k] = cols[f]
+        if self._dtype is None:
+            self._dtype = self.space().dtype
+        return obs.astype(self._dtype)
 
     def _normalize_columns(self, cols: dict[str, np.ndarray]) -> None:
         if not self.features_range:
@@ -163,17 +123,34 @@ class _ArrayKinematics(KinematicObservation):
 
 class DioHighwayEnv(HighwayEnvFast):
     """highway-env's ``highway-fast-v0`` (``HighwayEnvFast``) with the array-based observation
-    and neighbour search above; dynamics, randomness, rewards and rendering are highway-env's."""
+    and neighbour search above, and its simulation frames on the fast path
+    (:mod:`~dio_bench.envs.highway.fast`) wherever that path supports the road; dynamics,
+    randomness, rewards and rendering are highway-env's."""
+
+    #: False: highway-env's own per-vehicle frames (the reference the fast path is tested on)
+    fast: bool = True
+    #: set by :class:`HighwayVecEnv` when it has run this step's frames with the other copies
+    _presimulated: bool = False
+
+    def _reset(self) -> None:
+        self._presimulated = False
+        super()._reset()
+
+    def fast_path(self) -> bool:
+        """Whether the next step's frames run on the fast path."""
+        return self.fast and _fast.supports(self)
+
+    def _simulate(self, action=None) -> None:
+        if self._presimulated:
+            self._presimulated = False
+        elif self.fast_path():
+            _fast.simulate([self], [action])
+        else:
+            super()._simulate(action)
 
     def _create_road(self) -> None:
-        # HighwayEnv._create_road with the frame-table Road
-        self.road = _FrameRoad(
-            network=RoadNetwork.straight_road_network(self.config["lanes_count"],
-                                                      speed_limit=30),
-            np_random=self.np_random,
-            record_history=self.config["show_trajectories"],
-            neighbour_vehicles_connected_lanes=self.config["neighbour_vehicles_connected_lanes"],
-        )
+        super()._create_road()
+        _fast.fast_lanes(self.road.network)
 
     def define_spaces(self) -> None:
         super().define_spaces()
@@ -231,13 +208,33 @@ class HighwayWrapper(gym.Wrapper):
         return np.asarray(obs, dtype=np.float32).ravel(), float(reward), terminated, truncated, info
 
 
+class HighwayVecEnv(DummyVecEnv):
+    """SB3's ``DummyVecEnv`` whose highway copies run their simulation frames in one batch
+    (:func:`~dio_bench.envs.highway.fast.simulate` over all their roads): each copy's episodes
+    are the ones it would have alone, and everything else of a step (observation, reward,
+    wrappers, auto-reset) is DummyVecEnv's, copy by copy."""
+
+    def step_wait(self):
+        batch = [(env, int(action)) for env, action in
+                 zip((e.unwrapped for e in self.envs), self.actions)
+                 if isinstance(env, DioHighwayEnv) and env.fast_path()]
+        if len(batch) > 1 and len({(e.config["simulation_frequency"],
+                                    e.config["policy_frequency"]) for e, _ in batch}) == 1:
+            _fast.simulate([e for e, _ in batch], [a for _, a in batch])
+            for env, _ in batch:
+                env._presimulated = True
+        return super().step_wait()
+
+
 def make_highway(density: float = 1.0, duration: int = DURATION, render_mode: str | None = None,
-                 **config: Any) -> gym.Env:
+                 fast: bool = True, **config: Any) -> gym.Env:
     """A ``highway-fast-v0`` env at ``density`` (extra keys update highway-env's config);
-    ``render_mode`` (None, ``"rgb_array"`` or ``"human"``) goes to highway-env."""
+    ``render_mode`` (None, ``"rgb_array"`` or ``"human"``) goes to highway-env. ``fast=False``
+    builds highway-env's own ``HighwayEnvFast``: the reference, with the same episodes."""
     cfg = highway_config(density, duration)
     cfg.update(config)
-    return HighwayWrapper(DioHighwayEnv(config=cfg, render_mode=render_mode))
+    env = (DioHighwayEnv if fast else HighwayEnvFast)(config=cfg, render_mode=render_mode)
+    return HighwayWrapper(env)
 
 
 # gymnasium checks a requested render_mode against its entry point's metadata
