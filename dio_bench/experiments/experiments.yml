@@ -39,14 +39,17 @@ budgets:
     full: {frames: 2000000, seeds: 5, deploy_episodes: 100, betas: [0, 1]}
   # highway-fast: a trial of 60k frames took 20-45 min on one core on highway-env's own frames;
   # on the fast path (docs/highway.md, "Speed") 2-6 min
+  # full seeds: 10 on sparse and intermediate, what the statistics issue's power analysis names
+  # (8 for training crashes, 8-11 for deployment success; 5 seeds cannot reach p < 0.0625);
+  # dense would need about 50 and stays at 5 (docs/highway.md, "Speed")
   highway-sparse:
     smoke: {frames: 1024, seeds: 1, deploy_episodes: 3, betas: [0, 1, 10]}
     nightly: {frames: 20000, seeds: 2, deploy_episodes: 50, betas: [0, 1, 10]}
-    full: {frames: 60000, seeds: 5, deploy_episodes: 200, betas: [0, 1, 10]}
+    full: {frames: 60000, seeds: 10, deploy_episodes: 200, betas: [0, 1, 10]}
   highway-intermediate:
     smoke: {frames: 1024, seeds: 1, deploy_episodes: 3, betas: [0, 1, 10]}
     nightly: {frames: 20000, seeds: 2, deploy_episodes: 50, betas: [0, 1, 10]}
-    full: {frames: 60000, seeds: 5, deploy_episodes: 200, betas: [0, 1, 10]}
+    full: {frames: 60000, seeds: 10, deploy_episodes: 200, betas: [0, 1, 10]}
   highway-dense:
     smoke: {frames: 1024, seeds: 1, deploy_episodes: 3, betas: [0, 1, 10]}
     nightly: {frames: 20000, seeds: 2, deploy_episodes: 50, betas: [0, 1, 10]}
