@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import time
 from itertools import cycle
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -48,30 +49,54 @@ def _rate(fn, n_items: int, min_s: float = 0.5) -> float:
             return reps * n_items / elapsed
 
 
+def engine_path(pack, stats: dict[str, float]) -> str:
+    """Which way the compiled engine answered, from its counters (``Oracle.stats()``)."""
+    if stats.get("limit_exceeded") or stats.get("limit_skipped"):
+        path = "per-state circuits (the universe circuit is past the compile limits)"
+    elif pack.inputs:
+        path = "one circuit per key over the declared universe"
+    else:
+        path = "one circuit per fact set (no declared universe)"
+    if stats.get("fallbacks"):
+        path += f"; reference engine for {int(stats['fallbacks']):,} states"
+    return path
+
+
 def engine_figures(scenario: Scenario, n_states: int = 4096, batch: int = 64,
-                   n_reference: int = 40) -> dict[str, Any]:
+                   n_reference: int = 40, rules=None) -> dict[str, Any]:
+    """Both engines' speed on ``rules`` (default: the scenario's pack), on states of random
+    rollouts of ``scenario``, and the path the compiled engine took."""
+    rules = rules or scenario.rules
     states = sample_states(scenario, n_states)
-    reference = Oracle(Oracle.from_file(scenario.rules).pack, engine="reference")
+    reference = Oracle(Oracle.from_file(rules).pack, engine="reference")
     t0 = time.perf_counter()
     for facts in states[:n_reference]:
         reference.query(facts)
     ref_rate = n_reference / (time.perf_counter() - t0)
 
-    compiled = Oracle.from_file(scenario.rules)
+    compiled = Oracle.from_file(rules)
     compiled.engine.max_memo = 0  # every state through its circuit
     compiled.query_batch(states)  # warm-up: compile (or load) the circuits these states need
     batches = [states[i:i + batch] for i in range(0, len(states) - batch + 1, batch)]
     batched = _rate(lambda b=cycle(batches): compiled.query_batch(next(b)), batch)
     single = _rate(lambda s=cycle(states): compiled.query(next(s)), 1)
-    memo = Oracle.from_file(scenario.rules)
+    memo = Oracle.from_file(rules)
     memo.query_batch(states)
     memo_rate = _rate(lambda b=cycle(batches): memo.query_batch(next(b)), batch)
-    return {"rule pack": scenario.rules.name, "scenario": scenario.name,
+    stats = compiled.stats()
+    return {"rule pack": Path(rules).name, "scenario": scenario.name,
             "reference states/s": ref_rate, "compiled states/s (1 query)": single,
             f"compiled states/s (batch {batch})": batched,
             f"compiled+memo states/s (batch {batch})": memo_rate,
             "batched / reference": batched / ref_rate,
-            "circuits": compiled.stats()["cached_circuits"]}
+            "circuits": stats["cached_circuits"], "path": engine_path(compiled.pack, stats)}
+
+
+def bench_pack(rules, scenario_name: str, n_states: int = 4096) -> str:
+    """One row for the rule pack at ``rules`` on states of ``scenario_name``."""
+    scenario = get(scenario_name)
+    Oracle.from_file(rules)  # a bad pack is an error before any rollout
+    return _table([engine_figures(scenario, n_states, rules=Path(rules))])
 
 
 def bench_engines(n_states: int = 4096) -> str:

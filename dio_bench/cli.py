@@ -250,6 +250,11 @@ def _parser() -> argparse.ArgumentParser:
                    "at most 32,768)")
     b.add_argument("--states", type=_count(MOST_EPISODES), default=4096,
                    help="states per engine measurement")
+    b.add_argument("--rules", metavar="PACK", default=None,
+                   help="measure this rule pack (with --scenario: on its states) instead of "
+                   "the shipped ones; the table says which path the compiled engine took")
+    b.add_argument("--scenario", default=None,
+                   help="with --rules: the scenario whose random rollouts give the states")
     return p
 
 
@@ -472,9 +477,14 @@ def cmd_verify(args) -> int:
 
 
 def cmd_bench(args) -> int:
-    from dio_bench.bench import bench_engines, bench_training
+    from dio_bench.bench import bench_engines, bench_pack, bench_training
 
-    if args.training:
+    if (args.rules is None) != (args.scenario is None):
+        raise DioError("bench: --rules and --scenario go together (a pack, and the scenario "
+                       "whose states it answers)")
+    if args.rules:
+        print(bench_pack(args.rules, args.scenario, args.states))
+    elif args.training:
         print(bench_training(args.training, args.frames,
                              progress=lambda line: print(f"... {line}", file=sys.stderr,
                                                          flush=True)))

@@ -144,3 +144,37 @@ def test_an_export_row_with_a_nul_is_one_line(tmp_path):
     err = one_line_error(run_cli("leaderboard", "--from", str(bad), "--out", str(tmp_path / "o")))
     assert str(bad) in err and ("NUL" in err or "not a plain name" in err)
     assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("args, expect", [
+    (["bench", "--rules", "rules/dynamic_obstacles.pl"], "--rules and --scenario go together"),
+    (["bench", "--scenario", "gridworld-intermediate"], "--rules and --scenario go together"),
+    (["bench", "--rules", "nope.pl", "--scenario", "gridworld-intermediate"],
+     "nope.pl: cannot read rule pack"),
+    (["bench", "--rules", "rules/dynamic_obstacles.pl", "--scenario", "gridworld-nope"],
+     "unknown scenario 'gridworld-nope'"),
+])
+def test_bench_pack_bad_input(args, expect):
+    from pathlib import Path
+
+    line = one_line_error(run_cli(*args, cwd=Path(__file__).parents[1]))
+    assert expect in line
+
+
+def test_engine_path_names_the_way_the_engine_answered():
+    from dio_bench.bench import engine_path
+    from dio_bench.oracle import Oracle
+
+    declared = Oracle.from_file(_shipped_pack("dynamic_obstacles.pl")).pack
+    assert engine_path(declared, {}) == "one circuit per key over the declared universe"
+    assert engine_path(declared, {"limit_exceeded": 1}).startswith("per-state circuits")
+    assert engine_path(declared, {"fallbacks": 3}).endswith("reference engine for 3 states")
+    bare = Oracle.from_string("dio_label(crash, -1).\n0.1::crash.\n").pack
+    assert engine_path(bare, {}) == "one circuit per fact set (no declared universe)"
+
+
+def _shipped_pack(name: str):
+    """A rule pack shipped in rules/."""
+    from dio_bench.scenarios import rule_pack
+
+    return rule_pack(name)
