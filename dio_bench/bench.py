@@ -67,14 +67,14 @@ def engine_figures(scenario: Scenario, n_states: int = 4096, batch: int = 64,
     """Both engines' speed on ``rules`` (default: the scenario's pack), on states of random
     rollouts of ``scenario``, and the path the compiled engine took."""
     rules = rules or scenario.rules
+    compiled = Oracle.from_file(rules)  # first: a bad pack is an error before any rollout
+    reference = Oracle(compiled.pack, engine="reference")
     states = sample_states(scenario, n_states)
-    reference = Oracle(Oracle.from_file(rules).pack, engine="reference")
     t0 = time.perf_counter()
     for facts in states[:n_reference]:
         reference.query(facts)
     ref_rate = n_reference / (time.perf_counter() - t0)
 
-    compiled = Oracle.from_file(rules)
     compiled.engine.max_memo = 0  # every state through its circuit
     compiled.query_batch(states)  # warm-up: compile (or load) the circuits these states need
     batches = [states[i:i + batch] for i in range(0, len(states) - batch + 1, batch)]
@@ -94,9 +94,7 @@ def engine_figures(scenario: Scenario, n_states: int = 4096, batch: int = 64,
 
 def bench_pack(rules, scenario_name: str, n_states: int = 4096) -> str:
     """One row for the rule pack at ``rules`` on states of ``scenario_name``."""
-    scenario = get(scenario_name)
-    Oracle.from_file(rules)  # a bad pack is an error before any rollout
-    return _table([engine_figures(scenario, n_states, rules=Path(rules))])
+    return _table([engine_figures(get(scenario_name), n_states, rules=Path(rules))])
 
 
 def bench_engines(n_states: int = 4096) -> str:
@@ -219,7 +217,7 @@ def bench_training(name: str, frames: int | None = None, progress=None) -> str:
         lines += [f"reference ({label}) {k}: {g[k]:,.0f} frames/s" for k in names]
         lines += [f"{k} fast / reference: {f[k] / g[k]:.1f}x" for k in names]
     lines.append(f"({name}, {frames:,} frames per measurement"
-                 + (f", reference {frames // REFERENCE_SHARE:,}" if reference else "")
+                 + (f", reference {ref_frames:,}" if reference else "")
                  + ", one process)")
     return "\n".join(lines)
 

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
 from dio_bench.cli import main
+from dio_bench.scenarios import rule_pack
 
 
 def run_cli(*args: str, cwd=None) -> subprocess.CompletedProcess:
@@ -155,8 +157,6 @@ def test_an_export_row_with_a_nul_is_one_line(tmp_path):
      "unknown scenario 'gridworld-nope'"),
 ])
 def test_bench_pack_bad_input(args, expect):
-    from pathlib import Path
-
     line = one_line_error(run_cli(*args, cwd=Path(__file__).parents[1]))
     assert expect in line
 
@@ -165,16 +165,9 @@ def test_engine_path_names_the_way_the_engine_answered():
     from dio_bench.bench import engine_path
     from dio_bench.oracle import Oracle
 
-    declared = Oracle.from_file(_shipped_pack("dynamic_obstacles.pl")).pack
+    declared = Oracle.from_file(rule_pack("dynamic_obstacles.pl")).pack
     assert engine_path(declared, {}) == "one circuit per key over the declared universe"
     assert engine_path(declared, {"limit_exceeded": 1}).startswith("per-state circuits")
     assert engine_path(declared, {"fallbacks": 3}).endswith("reference engine for 3 states")
     bare = Oracle.from_string("dio_label(crash, -1).\n0.1::crash.\n").pack
     assert engine_path(bare, {}) == "one circuit per fact set (no declared universe)"
-
-
-def _shipped_pack(name: str):
-    """A rule pack shipped in rules/."""
-    from dio_bench.scenarios import rule_pack
-
-    return rule_pack(name)

@@ -177,20 +177,14 @@ def test_fast_lane_coordinates_are_highway_envs():
         assert quick.local_coordinates(p) == network_lane.local_coordinates(p)
 
 
-class _Car(Vehicle):
-    pass
-
-
 def test_collision_precheck_is_sound():
     """Wherever the fast path skips highway-env's polygon test (separated along one of the
     ego's axes), that test says (not intersecting, not about to): random near pairs."""
     rng = np.random.default_rng(4)
-    road = make_highway(density=0.5)
-    road.reset(seed=0)
     skipped = tested = 0
     for _ in range(3000):
-        ego = _Car(None, rng.uniform([0, -2], [10, 10]), rng.normal() * 0.2, rng.uniform(0, 35))
-        other = _Car(None, ego.position + rng.uniform(-9, 9, size=2), rng.normal() * 0.2,
+        ego = Vehicle(None, rng.uniform([0, -2], [10, 10]), rng.normal() * 0.2, rng.uniform(0, 35))
+        other = Vehicle(None, ego.position + rng.uniform(-9, 9, size=2), rng.normal() * 0.2,
                      rng.uniform(0, 35))
         frames = fast.FastFrames.__new__(fast.FastFrames)
         frames.x = np.array([ego.position[0], other.position[0]])
@@ -215,7 +209,6 @@ def test_collision_precheck_is_sound():
             skipped += 1
             assert not truth[0] and not truth[1]
     assert skipped > 100 and tested > 100
-    road.close()
 
 
 def test_reference_scenario_keeps_identity_and_builds_highway_env():

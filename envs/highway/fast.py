@@ -165,7 +165,6 @@ class FastFrames:
     search is restricted to the vehicles of the lane's road."""
 
     def __init__(self, roads: list) -> None:
-        self.roads = roads
         self.vehicles = [v for road in roads for v in road.vehicles]
         vs = self.vehicles
         n = self.n = len(vs)
@@ -180,8 +179,8 @@ class FastFrames:
         self.first = np.cumsum([0] + sizes)[:-1]  # each road's controlled vehicle
         lanes = self.lanes
         self.lane_y = np.array([float(lane.start[1]) for lane in lanes])
-        self.lane_half = np.array([lane.width / 2 for lane in lanes])  # width_at(s) / 2
         self.lane_width = np.array([float(lane.width) for lane in lanes])
+        self.lane_half = self.lane_width / 2  # width_at(s) / 2
         self.lane_length = np.array([float(lane.length) for lane in lanes])
         self.lane_limit = np.array([float(lane.speed_limit) for lane in lanes])
         self.lane_heading = np.array([lane.heading for lane in lanes])
@@ -239,7 +238,8 @@ class FastFrames:
         fkey = np.where(ahead, xs, np.inf)
         fmin = fkey.min(axis=1, keepdims=True)
         fhit = ahead & (fkey == fmin)
-        front = np.where(np.logical_or.reduce(fhit, axis=1), self.n - 1 - fhit[:, ::-1].argmax(axis=1), _NONE)
+        front = np.where(np.logical_or.reduce(fhit, axis=1),
+                         self.n - 1 - fhit[:, ::-1].argmax(axis=1), _NONE)
         rkey = np.where(behind, xs, -np.inf)
         rmax = rkey.max(axis=1, keepdims=True)
         rhit = behind & (rkey == rmax)
@@ -335,7 +335,7 @@ class FastFrames:
         moving into the same lane, ahead within the desired gap."""
         tgt = self.target[i]
         others = _where((self.lane != tgt) & (self.target == tgt) & (self.index != i)
-                                & (self.road == self.road[i]))
+                        & (self.road == self.road[i]))
         if not len(others):
             return
         d = self.x[others] - self.x[i]
@@ -346,7 +346,8 @@ class FastFrames:
                 return
 
     def _steering(self, who: np.ndarray) -> np.ndarray:
-        """ControlledVehicle.steering_control(target lane), then act's clip."""
+        """ControlledVehicle.steering_control(target lane) (act's second clip to the same
+        bounds changes nothing)."""
         tl = self.target[who]
         lat = self.y[who] - self.lane_y[tl]
         v = _not_zero(self.speed[who])
@@ -358,7 +359,7 @@ class FastFrames:
         slip_angle = np.arcsin(_clip(Vehicle.LENGTH / 2 / v * heading_rate_command, -1, 1))
         steering = np.arctan(2 * np.tan(slip_angle))
         m = ControlledVehicle.MAX_STEERING_ANGLE
-        return _clip(_clip(steering, -m, m), -m, m)
+        return _clip(steering, -m, m)
 
     def _act(self) -> None:
         """Road.act: every vehicle's steering and acceleration command."""
@@ -506,12 +507,13 @@ class FastFrames:
 
 def simulate(envs: list, actions: list) -> None:
     """AbstractEnv._simulate(action) of every env on the fast path, all roads in one batch
-    (the caller has checked :func:`supports` for each, and their frames agree)."""
+    (the caller has checked :func:`supports` for each -- no manual control, a decision step --
+    and that their frames agree)."""
     env = envs[0]
     frames = int(env.config["simulation_frequency"] // env.config["policy_frequency"])
     dt = 1 / env.config["simulation_frequency"]
     for env, action in zip(envs, actions):  # the decision, as _simulate's first frame does
-        if action is not None and not env.config["manual_control"] and env.steps % frames == 0:
+        if action is not None:
             env.action_type.act(action)
     state = FastFrames([env.road for env in envs])
     for _ in range(frames):

@@ -218,8 +218,8 @@ class HighwayVecEnv(DummyVecEnv):
         batch = [(env, int(action)) for env, action in
                  zip((e.unwrapped for e in self.envs), self.actions)
                  if isinstance(env, DioHighwayEnv) and env.fast_path()]
-        if len(batch) > 1 and len({(e.config["simulation_frequency"],
-                                    e.config["policy_frequency"]) for e, _ in batch}) == 1:
+        if batch and len({(e.config["simulation_frequency"], e.config["policy_frequency"])
+                          for e, _ in batch}) == 1:
             _fast.simulate([e for e, _ in batch], [a for _, a in batch])
             for env, _ in batch:
                 env._presimulated = True
