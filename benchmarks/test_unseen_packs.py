@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import pytest
@@ -17,51 +18,66 @@ from dio_bench.oracle import Oracle
 
 PACKS = Path(__file__).with_name("packs")
 ACTIONS = ("stay", "up", "down", "left", "right")
-#: distinct states per measurement (a mover in a cell with probability 0.08: ~5 per state)
+#: distinct states of the warm-up, and fresh ones measured (about 5 movers each)
 STATES = 1024
+FRESH = 4096
+#: of issue 49's kind (several movers, tens of declared input atoms, a key, negation), and two
+#: with a label over pairs of movers (past the compile bound as written)
+PACK_FILES = ["movers.pl", "movers_heading.pl", "movers_pairs.pl", "movers_jam.pl"]
 REFERENCE_STATES = 10
 
 
-def movers_states(n: int, seed: int = 0) -> list[list[str]]:
+def movers_states(n: int, seed: int = 0, inputs: Sequence[str] | None = None,
+                  present: float = 5.0) -> list[list[str]]:
+    """``n`` states: the agent's cell and action, and each atom of ``inputs`` (default:
+    movers.pl's ``mover(X,Y,K)``) present with probability ``present / len(inputs)``."""
+    inputs = inputs or [f"mover({x},{y},{k})" for x in range(4) for y in range(4)
+                        for k in range(1, 5)]
     rng = np.random.default_rng(seed)
     states = []
     for _ in range(n):
         facts = [f"agent({rng.integers(4)},{rng.integers(4)}).",
                  f"action({ACTIONS[rng.integers(5)]})."]
-        facts += [f"mover({x},{y},{k})." for x in range(4) for y in range(4)
-                  for k in range(1, 5) if rng.random() < 0.08]
+        facts += [f"{atom}." for atom in inputs if rng.random() < present / len(inputs)]
         states.append(facts)
     return states
 
 
-@pytest.mark.parametrize("pack", ["movers.pl", "movers_jam.pl"])
+@pytest.mark.parametrize("pack", PACK_FILES)
 def test_unseen_pack_rates(benchmark, pack):
     path = PACKS / pack
-    states = movers_states(STATES)
-    fresh = movers_states(STATES, seed=1)
+    inputs = Oracle.from_file(path).pack.inputs
+    states = movers_states(STATES, inputs=inputs)
+    fresh = movers_states(FRESH, seed=1, inputs=inputs)
 
     def measure() -> dict[str, float]:
         oracle = Oracle.from_file(path)
         t0 = time.perf_counter()
         oracle.query_batch(states[:64])
         first = time.perf_counter() - t0
-        oracle.query_batch(states)  # the warm-up: the circuits of every key these states have
+        # a pack whose states the reference engine answers (past every compile bound: a few
+        # states/s) is measured on 64 fresh states
+        n = 64 if oracle.stats()["fallbacks"] else FRESH
+        oracle.query_batch(states[:n])  # the warm-up: the circuits of every key these states have
         oracle.engine.max_memo = 0  # then every fresh state through a circuit
-        batches = [fresh[i:i + 64] for i in range(0, len(fresh), 64)]
+        batches = [fresh[i:i + 64] for i in range(0, n, 64)]
         t0 = time.perf_counter()
         for batch in batches:
             oracle.query_batch(batch)
-        warm = len(fresh) / (time.perf_counter() - t0)
+        warm = n / (time.perf_counter() - t0)
+        # the reference engine on fresh states too (on all of them where the compiled engine
+        # answered them from the reference: the same states, side by side)
         reference = Oracle(oracle.pack, engine="reference")
+        ref_states = fresh[:n] if n == 64 else fresh[:REFERENCE_STATES]
         t0 = time.perf_counter()
-        for facts in states[:REFERENCE_STATES]:
+        for facts in ref_states:
             reference.query(facts)
-        ref = REFERENCE_STATES / (time.perf_counter() - t0)
+        ref = len(ref_states) / (time.perf_counter() - t0)
         stats = oracle.stats()
         return {"first batch s": first, "fresh distinct states/s (batch 64)": warm,
                 "reference states/s": ref, "compiled / reference": warm / ref,
                 **{k: float(stats[k]) for k in ("compilations", "limit_exceeded", "fallbacks",
-                                                "cached_circuits")}}
+                                                "part_states", "cached_circuits")}}
 
     figures = benchmark.pedantic(measure, rounds=1, iterations=1)
     benchmark.extra_info.update({k: round(v, 2) for k, v in figures.items()})

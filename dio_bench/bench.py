@@ -51,7 +51,10 @@ def _rate(fn, n_items: int, min_s: float = 0.5) -> float:
 
 def engine_path(pack, stats: dict[str, float]) -> str:
     """Which way the compiled engine answered, from its counters (``Oracle.stats()``)."""
-    if stats.get("limit_exceeded") or stats.get("limit_skipped"):
+    if stats.get("part_states"):
+        path = ("one circuit per key and label group, annotated disjunctions as coins (the "
+                "pack as written is past the compile limits)")
+    elif stats.get("limit_exceeded") or stats.get("limit_skipped"):
         path = "per-state circuits (the universe circuit is past the compile limits)"
     elif pack.inputs:
         path = "one circuit per key over the declared universe"
@@ -59,6 +62,8 @@ def engine_path(pack, stats: dict[str, float]) -> str:
         path = "one circuit per fact set (no declared universe)"
     if stats.get("fallbacks"):
         path += f"; reference engine for {int(stats['fallbacks']):,} states"
+        if stats.get("deferred"):
+            path += f" ({int(stats['deferred']):,} of them first sightings of their circuit)"
     return path
 
 

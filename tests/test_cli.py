@@ -169,5 +169,9 @@ def test_engine_path_names_the_way_the_engine_answered():
     assert engine_path(declared, {}) == "one circuit per key over the declared universe"
     assert engine_path(declared, {"limit_exceeded": 1}).startswith("per-state circuits")
     assert engine_path(declared, {"fallbacks": 3}).endswith("reference engine for 3 states")
+    assert engine_path(declared, {"limit_exceeded": 1, "part_states": 9}).startswith(
+        "one circuit per key and label group, annotated disjunctions as coins")
+    assert engine_path(declared, {"fallbacks": 3, "deferred": 2}).endswith(
+        "reference engine for 3 states (2 of them first sightings of their circuit)")
     bare = Oracle.from_string("dio_label(crash, -1).\n0.1::crash.\n").pack
     assert engine_path(bare, {}) == "one circuit per fact set (no declared universe)"

@@ -78,9 +78,10 @@ def test_four_movers_first_query_is_bounded_and_exact(tmp_path):
                                                  r"atoms exceeded the compile limits"):
         first = compiled.query(states[0])
     elapsed = time.perf_counter() - t0
-    # the limit, plus the fallback's own time (a circuit over the state's 4 atoms: ~0.1 s,
-    # and a fresh worker after the kill: ~0.3 s), with room for a loaded machine
-    assert elapsed <= LIMIT_S + 10.0, elapsed
+    # the limit twice (the pack as written, then with coins), plus the fallback's own time
+    # (the reference engine: ~0.1 s, and a fresh worker after each kill: ~0.3 s), with room
+    # for a loaded machine
+    assert elapsed <= 2 * LIMIT_S + 10.0, elapsed
     assert first["crash"] == pytest.approx(reference.query(states[0])["crash"], abs=1e-9)
     with warnings.catch_warnings():
         warnings.simplefilter("error", CompileLimitWarning)  # warned once
@@ -90,7 +91,10 @@ def test_four_movers_first_query_is_bounded_and_exact(tmp_path):
     assert rest <= LIMIT_S, rest
     np.testing.assert_allclose(got, reference.query_batch(states), atol=1e-9, rtol=0)
     s = compiled.stats()
-    assert s["limit_exceeded"] == 1 and s["limit_skipped"] >= 1 and s["seen_compilations"] >= 2
+    # each state's atoms met once: the reference engine answers them, no circuit is compiled
+    assert s["limit_exceeded"] == 2 and s["limit_skipped"] >= 1 and s["deferred"] == len(states)
+    np.testing.assert_allclose(compiled.query_batch(states[:3]), reference.query_batch(states[:3]),
+                               atol=1e-9, rtol=0)  # the memo's answers
     # memory: this process did not grow; the killed worker was capped by its address space
     assert _rss_mb() - rss_before < 200
     peak_children_mb = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 1024

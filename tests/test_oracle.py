@@ -114,10 +114,14 @@ def test_irrelevant_facts_do_not_change_answers_or_keys():
 def test_circuit_cache_is_bounded():
     pack = RulePack.from_string(THREATS.replace("dio_input", "% dio_input") + "obstacle(_) :- fail.\n")
     engine = CompiledEngine(pack, max_circuits=2, max_memo=0, disk_cache=False)
+    # without a universe a circuit is compiled the second time its key is met (the first is
+    # the reference engine's): an evicted one starts again
     for facts in (["obstacle(1)."], ["obstacle(2)."], ["obstacle(3)."], ["obstacle(1)."]):
+        engine.query(facts)
         engine.query(facts)
     s = engine.stats()
     assert s["cached_circuits"] == 2 and s["evictions"] == 2 and s["compilations"] == 4
+    assert s["deferred"] == 4 and s["fallbacks"] == 4
 
 
 def test_disk_cache_round_trip(tmp_path):
@@ -264,19 +268,20 @@ def test_first_seen_states_are_bounded_and_exact(program, batch):
     assert t_compiled <= 5 * t_reference + PROPERTY_LIMIT_S + 1.0, (t_compiled, t_reference)
 
 
-def _universe_circuits_exceed_the_limit(monkeypatch):
-    """Make every circuit over a pack's whole (non-empty) universe 'exceed the limit'."""
+def _universe_circuits_exceed_the_limit(monkeypatch, coins_too: bool = True):
+    """Make every circuit over a pack's whole (non-empty) universe 'exceed the limit'
+    (``coins_too=False``: only the pack as written; its label groups with coins compile)."""
     from dio_bench.oracle import compiled as compiled_mod
     from dio_bench.oracle.bounded import LimitExceeded
 
     real = compiled_mod.compile_circuit
     calls = []
 
-    def compile_circuit(pack, atoms, fixed=(), limits=None):
+    def compile_circuit(pack, atoms, fixed=(), limits=None, labels=None, coins=False):
         calls.append(len(atoms))
-        if pack.inputs and len(atoms) == len(pack.inputs):
+        if pack.inputs and len(atoms) == len(pack.inputs) and (coins_too or not coins):
             raise LimitExceeded("time", "compilation", limits)
-        return real(pack, atoms, fixed, limits)
+        return real(pack, atoms, fixed, limits, labels, coins)
 
     monkeypatch.setattr(compiled_mod, "compile_circuit", compile_circuit)
     return calls
@@ -292,11 +297,57 @@ def test_past_the_limit_answers_stay_exact(monkeypatch, program, batch):
     reference = Oracle.from_string(program, engine="reference")
     compiled = Oracle.from_string(program)
     compiled.engine._disk = None
+    compiled.engine.max_memo = 0  # the second pass meets each state again: its own circuit
     expect = np.array([list(reference.query(f).values()) for f in batch])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", CompileLimitWarning)
         np.testing.assert_allclose(compiled.query_batch(batch), expect, atol=1e-9, rtol=0)
         np.testing.assert_allclose(compiled.query_batch(batch), expect, atol=1e-9, rtol=0)
+
+
+@settings(max_examples=EXAMPLES, deadline=None,
+          suppress_health_check=[HealthCheck.too_slow, HealthCheck.function_scoped_fixture])
+@given(program=programs(), batch=st.lists(fact_sets, min_size=1, max_size=8))
+def test_label_group_circuits_past_the_limit_stay_exact(monkeypatch, program, batch):
+    """Past the limit as written, the circuits per label group (annotated disjunctions as
+    coins, only the key facts each group's rules reach) answer what the reference does."""
+    _universe_circuits_exceed_the_limit(monkeypatch, coins_too=False)
+    reference = Oracle.from_string(program, engine="reference")
+    compiled = Oracle.from_string(program)
+    compiled.engine._disk = None
+    compiled.engine.max_memo = 0
+    expect = np.array([list(reference.query(f).values()) for f in batch])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", CompileLimitWarning)
+        np.testing.assert_allclose(compiled.query_batch(batch), expect, atol=1e-9, rtol=0)
+    if compiled.pack.inputs:
+        assert compiled.stats()["part_states"] == len(batch)
+
+
+def test_labels_split_by_the_key_predicates_they_reach():
+    pack = RulePack.from_string(THREATS + "dio_key(wind/1).\ndio_label(gust, -1).\n"
+                                "gust :- wind(strong).\n")
+    engine = CompiledEngine(pack, disk_cache=False)
+    groups = dict(engine._label_groups())
+    assert groups == {(0, 1): frozenset(), (2,): frozenset({("wind", 1)})}
+    assert RulePack.from_string(THREATS + "evidence(obstacle(1)).\n").depends is None
+
+
+def test_a_universe_past_the_limit_for_one_key_is_skipped_for_others_in_later_runs(
+        monkeypatch, tmp_path):
+    from dio_bench.oracle.compiled import DiskCache
+
+    calls = _universe_circuits_exceed_the_limit(monkeypatch)
+    pack = RulePack.from_string(THREATS + "dio_key(wind/1).\ngust :- wind(strong).\n"
+                                "dio_label(gust, -1).\n")
+    with pytest.warns(CompileLimitWarning):
+        CompiledEngine(pack, disk_cache=DiskCache(tmp_path)).query_batch(
+            [["obstacle(1).", "wind(strong)."]])
+    assert calls == [3, 3]  # the pack as written, then its label groups with coins
+    again = CompiledEngine(pack, disk_cache=DiskCache(tmp_path))  # a trial in parallel
+    with pytest.warns(CompileLimitWarning, match="in an earlier run"):
+        got = again.query_batch([["obstacle(1).", "wind(calm)."]])  # another key
+    assert calls == [3, 3] and got[0, 2] == 0.0  # not tried again; gust needs wind(strong)
 
 
 def test_limit_fallback_warns_once_counts_and_is_remembered_on_disk(monkeypatch, tmp_path):
@@ -308,29 +359,33 @@ def test_limit_fallback_warns_once_counts_and_is_remembered_on_disk(monkeypatch,
     with pytest.warns(CompileLimitWarning, match="circuit over 3 input atoms exceeded"):
         got = engine.query_batch([["obstacle(1)."], ["obstacle(1).", "obstacle(2)."]])
     np.testing.assert_allclose(got[:, 0], [0.2, 0.36], atol=1e-12)
+    # the pack as written, then its label groups with coins; then first sightings of {1} and
+    # {1, 2}: the reference engine's, no circuit compiled
+    assert calls == [3, 3] and engine.stats()["deferred"] == 2
     with warnings.catch_warnings():
         warnings.simplefilter("error", CompileLimitWarning)  # once per engine
-        engine.query_batch([["obstacle(3)."], ["obstacle(1).", "obstacle(3)."]])
+        got = engine.query_batch([["0.5::obstacle(1)."], ["obstacle(1).", "0.5::obstacle(2)."],
+                                  ["obstacle(3)."]])
+    np.testing.assert_allclose(got[:, 0], [0.1, 0.28, 0.2], atol=1e-12)
     s = engine.stats()
-    assert s["limit_exceeded"] == 1 and s["seen_compilations"] == 4 and s["compilations"] == 4
-    assert calls == [3, 1, 2, 1, 2]
+    assert s["limit_exceeded"] == 2 and s["seen_compilations"] == 2 and s["compilations"] == 2
+    assert calls == [3, 3, 1, 2] and s["deferred"] == 3  # met again: compiled; {3}: first
     # a new engine (the next trial) finds both the marker and the smaller circuits on disk
     again = CompiledEngine(pack, disk_cache=DiskCache(tmp_path))
     with pytest.warns(CompileLimitWarning, match="in an earlier run"):
         again.query_batch([["obstacle(1)."]])
     assert again.stats()["compilations"] == 0 and again.stats()["disk_hits"] == 1
-    assert calls == [3, 1, 2, 1, 2]
+    assert calls == [3, 3, 1, 2]
     # more generous limits than the recorded ones: the circuit is tried again
     generous = CompiledEngine(pack, disk_cache=DiskCache(tmp_path),
                               limits=Limits(seconds=600, memory_mb=4096))
     with pytest.warns(CompileLimitWarning):
         generous.query_batch([["obstacle(2)."]])
-    assert calls[-2:] == [3, 1]  # the universe again, then {obstacle(2)} (not on disk yet)
+    assert calls == [3, 3, 1, 2, 3, 3] and generous.stats()["deferred"] == 1
 
 
 def test_without_a_universe_past_the_limit_is_an_error():
     oracle = Oracle.from_string("dio_label(inf, -1).\nnat(0).\nnat(s(X)) :- nat(X).\n"
                                 "inf :- nat(X), X = stop.\n", compile_limit_s=1.0)
-    with pytest.raises(RulePackError, match="no exact answer within the compile limits: "
-                                            "grounding did not finish within 1 s"):
+    with pytest.raises(RulePackError, match="grounding did not finish within 1 s"):
         oracle.query([])

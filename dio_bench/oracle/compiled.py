@@ -4,8 +4,7 @@ How it stays exact: the input facts are compiled as probabilistic facts whose pr
 placeholders, and ProbLog's own SDD evaluation is run once with a *tracing* semiring, which
 records every sum, product, complement and normalisation ProbLog performs (smoothing and
 annotated-disjunction constraints included) as a flat arithmetic circuit. Evaluating that
-circuit with the real weights of a batch is then a handful of vectorised numpy operations per
-circuit level. A fact that is absent gets weight 0, one asserted plainly weight 1.
+circuit with the real weights of a batch is then plain arithmetic, node by node. A fact that is absent gets weight 0, one asserted plainly weight 1.
 
 Which circuit answers a query: the facts are split into atoms of the rule pack's declared
 universe (``dio_input/1``: re-weightable, absent ones weigh 0) and the rest, the *key* (atoms
@@ -15,9 +14,19 @@ universe the key is the whole fact set. Facts whose
 predicate the pack never mentions are dropped (they cannot change any label); facts that are
 not plain ground facts (rules, disjunctions) go to the reference engine.
 
+Evaluation is one call of a compiled interpreter (numba) per batch, over every circuit its
+states need, whatever their number: a batch whose states have many keys costs what its nodes
+cost, not a numpy call per circuit level. Sums and products accumulate left to right, so an
+answer does not depend on which other states share its batch.
+
 Every compilation runs in a bounded worker process (:mod:`dio_bench.oracle.bounded`: a time
-and a memory limit, in any thread). Past a limit the engine falls back, exactly, to circuits
-over only the atoms each state has, then to the reference engine.
+and a memory limit, in any thread). Past a limit the engine falls back, exactly, first to one
+circuit per group of labels (those that reach the same key predicates), compiled with the
+annotated disjunctions as independent coins (:mod:`dio_bench.oracle.rewrite`) and the vtree
+minimised; then to circuits over only the atoms each state has, then to the reference engine.
+A circuit of only one state's facts (no declared universe, or past the limits) is compiled
+the second time it is needed: the first time the reference engine answers, so that no path is
+slower than the reference on states it has not met.
 
 ``stats()`` counts memo hits, circuit hits, compilations, limits hit and fallbacks: nothing is
 silently approximated.
@@ -37,6 +46,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Sequence
 
+import numba
 import numpy as np
 import problog.version
 from problog import get_evaluatable
@@ -48,11 +58,13 @@ from dio_bench.errors import RulePackError
 from dio_bench.oracle import bounded
 from dio_bench.oracle.bounded import LimitExceeded, Limits, WorkerError
 from dio_bench.oracle.reference import ReferenceEngine
+from dio_bench.oracle.rewrite import coins_program
 from dio_bench.oracle.rulepack import RulePack
 
 _ADD, _MUL, _DIV, _COMP = 0, 1, 2, 3  # circuit operations; _COMP is 1 - a
-_NARY = {_ADD: (np.add, np.sum), _MUL: (np.multiply, np.prod)}
 _NOT_PLAIN = ("", 0.0, -3)  # memoised "not a plain ground fact"
+#: what :meth:`CompiledEngine._circuit` returns for a circuit not worth compiling yet
+DEFERRED = object()
 _NON_GROUND = re.compile(r"(?:^|[(,\[\s])[A-Z_]")
 
 
@@ -66,6 +78,8 @@ class Circuit:
     is shallow), quotients and complements. Level ``k`` computes nodes
     ``bounds[k]:bounds[k+1]`` with operation ``level_op[k]`` from the operand nodes
     ``idx[ib[k]:ib[k+1]]``, its ``j``-th node taking operands from ``starts[bounds[k] + j]`` on.
+    So node order is topological, and the interpreter (:class:`Library`) computes the nodes in
+    that order, state by state.
     """
 
     params: dict[str, int]          # canonical atom text -> weight column
@@ -87,71 +101,154 @@ class Circuit:
         c, p = len(self.const_val), len(self.pos_col)
         self._leaf_ranges = (c, c + p, c + p + len(self.neg_col))
         first = self._leaf_ranges[2]
-        self._levels = []
+        # per inner node (in node order, which is topological): its operation and the range
+        # of its operands in idx
+        n_inner = int(self.bounds[-1]) - first if len(self.level_op) else 0
+        self._node_op = np.empty(n_inner, dtype=np.int64)
+        self._node_lo = np.empty(n_inner, dtype=np.int64)
+        self._node_hi = np.empty(n_inner, dtype=np.int64)
         for k, op in enumerate(self.level_op):
-            lo, hi = int(self.bounds[k]), int(self.bounds[k + 1])
-            idx = self.idx[self.ib[k]:self.ib[k + 1]]
-            starts = self.starts[lo - first:hi - first]
-            # uniform arity (the common case) avoids reduceat: a reshape and one reduction
-            arity = len(idx) // (hi - lo) if len(idx) == (hi - lo) * (len(idx) // (hi - lo)) \
-                and np.all(np.diff(starts) == len(idx) // (hi - lo)) else 0
-            self._levels.append((int(op), lo, hi, idx, starts, arity))
+            lo, hi = int(self.bounds[k]) - first, int(self.bounds[k + 1]) - first
+            self._node_op[lo:hi] = op
+            self._node_lo[lo:hi] = self.ib[k] + self.starts[lo:hi]
+            self._node_hi[lo:hi - 1] = self._node_lo[lo + 1:hi]
+            if hi > lo:
+                self._node_hi[hi - 1] = self.ib[k + 1]
         self.structure = hashlib.sha1(b"".join(
             np.ascontiguousarray(a, dtype=np.int64).tobytes() for a in (
                 [self.n_nodes, len(self.const_val), len(self.pos_col), len(self.neg_col)],
                 self.level_op, self.bounds, self.idx, self.ib, self.starts, self.outputs))).digest()
 
-    def _run_levels(self, v: np.ndarray) -> None:
-        """Compute every inner node of ``v[nodes, batch]`` from its leaves, level by level."""
-        for op, lo, hi, idx, starts, arity in self._levels:
-            g, dest = v[idx], v[lo:hi]
-            if op in _NARY:
-                ufunc, reduce = _NARY[op]
-                if arity == 2:
-                    ufunc(g[0::2], g[1::2], out=dest)
-                elif arity:
-                    reduce(g.reshape(hi - lo, arity, -1), axis=1, out=dest)
-                else:
-                    ufunc.reduceat(g, starts, axis=0, out=dest)
-            elif op == _DIV:
-                np.divide(g[0::2], g[1::2], out=dest)
-            else:
-                np.subtract(1.0, g, out=dest)
-
     def evaluate(self, weights: np.ndarray) -> np.ndarray:
         """``weights[batch, params]`` (probabilities) -> ``[batch, labels]``."""
-        return evaluate_many([(self, weights)])[0]
-
-    def leaves(self, weights: np.ndarray) -> np.ndarray:
-        """Values of the leaf nodes (constants, p, 1 - p) for a batch: ``[leaves, batch]``."""
-        w = weights.T
-        c, p, n = self._leaf_ranges
-        v = np.empty((n, weights.shape[0]))
-        v[:c] = self.const_val[:, None]
-        np.take(w, self.pos_col, axis=0, out=v[c:p])
-        np.subtract(1.0, w[self.neg_col], out=v[p:n])
-        return v
+        library = Library()
+        slot = library.slot(self)
+        n = weights.shape[0]
+        out = np.empty((n, len(self.outputs)))
+        library.evaluate(weights.reshape(n, -1), [slot] * n, range(n), range(n), None, out)
+        return out
 
 
 def evaluate_many(jobs: Sequence[tuple[Circuit, np.ndarray]]) -> list[np.ndarray]:
-    """Evaluate several (circuit, weights) jobs; circuits of one structure (the same levels,
-    only their constants and weight columns differ: e.g. the same rules for each of the
-    agent's moves) run their levels once, side by side on the batch axis."""
-    results: list[np.ndarray | None] = [None] * len(jobs)
-    by_structure: dict[bytes, list[int]] = {}
-    for j, (circuit, _) in enumerate(jobs):
-        by_structure.setdefault(circuit.structure, []).append(j)
-    for members in by_structure.values():
-        first = jobs[members[0]][0]
-        blocks = [jobs[j][0].leaves(jobs[j][1]) for j in members]
-        v = np.empty((first.n_nodes, sum(b.shape[1] for b in blocks)))
-        v[:first._leaf_ranges[2]] = blocks[0] if len(blocks) == 1 else np.concatenate(blocks, axis=1)
-        first._run_levels(v)
-        col = 0
-        for j, block in zip(members, blocks):
-            results[j] = v[first.outputs, col:col + block.shape[1]].T
-            col += block.shape[1]
-    return results  # type: ignore[return-value]
+    """Evaluate several (circuit, weights) jobs."""
+    return [circuit.evaluate(weights) for circuit, weights in jobs]
+
+
+class Library:
+    """Circuits in use, concatenated, so that one call of the interpreter evaluates a whole
+    batch, whatever circuits (one per key, per label group) its states need. Circuits of one
+    structure (the same rules for each of the agent's cells) share their nodes; each adds only
+    its row of leaf constants and weight columns (its *slot*)."""
+
+    def __init__(self) -> None:
+        self._templates: dict[bytes, int] = {}
+        self._template_circuits: list[Circuit] = []
+        self._slots: list[tuple[int, Circuit]] = []  # slot -> (template, circuit)
+        self._columns: dict[tuple[int, ...], int] = {}  # output columns -> offset in _cols
+        self._cols: list[int] = []
+        self._arrays: tuple | None = None
+
+    def __len__(self) -> int:
+        return len(self._slots)
+
+    def slot(self, circuit: Circuit) -> int:
+        """Register ``circuit``; its slot."""
+        template = self._templates.get(circuit.structure)
+        if template is None:
+            template = self._templates[circuit.structure] = len(self._template_circuits)
+            self._template_circuits.append(circuit)
+        self._slots.append((template, circuit))
+        self._arrays = None
+        return len(self._slots) - 1
+
+    def columns(self, cols: tuple[int, ...]) -> int:
+        """The offset of an output-column list (where a circuit's outputs go in a row)."""
+        offset = self._columns.get(cols)
+        if offset is None:
+            offset = self._columns[cols] = len(self._cols)
+            self._cols.extend(cols)
+            self._arrays = None
+        return offset
+
+    def _build(self) -> tuple:
+        i64 = lambda x: np.array(x, dtype=np.int64)  # noqa: E731
+        templates = self._template_circuits
+        node_off, idx_off, out_off = [0], [0], [0]
+        for c in templates:
+            node_off.append(node_off[-1] + len(c._node_op))
+            idx_off.append(idx_off[-1] + len(c.idx))
+            out_off.append(out_off[-1] + len(c.outputs))
+        cat = lambda parts, dtype: (np.concatenate(parts).astype(dtype) if parts  # noqa: E731
+                                    else np.zeros(0, dtype))
+        node_lo = cat([c._node_lo + off for c, off in zip(templates, idx_off)], np.int64)
+        node_hi = cat([c._node_hi + off for c, off in zip(templates, idx_off)], np.int64)
+        slot_off = {k: [0] for k in ("const", "pos", "neg")}
+        for _, c in self._slots:
+            for k, a in (("const", c.const_val), ("pos", c.pos_col), ("neg", c.neg_col)):
+                slot_off[k].append(slot_off[k][-1] + len(a))
+        return (i64([c.n_nodes for c in templates]), i64([c._leaf_ranges[2] for c in templates]),
+                i64(node_off), cat([c._node_op for c in templates], np.int64), node_lo, node_hi,
+                cat([c.idx for c in templates], np.int64), i64(out_off),
+                cat([c.outputs for c in templates], np.int64),
+                i64([len(c.const_val) for c in templates]), i64([len(c.pos_col) for c in templates]),
+                i64([len(c.neg_col) for c in templates]), i64([t for t, _ in self._slots]),
+                i64(slot_off["const"][:-1]), i64(slot_off["pos"][:-1]), i64(slot_off["neg"][:-1]),
+                cat([c.const_val for _, c in self._slots], np.float64),
+                cat([c.pos_col for _, c in self._slots], np.int64),
+                cat([c.neg_col for _, c in self._slots], np.int64),
+                max([c.n_nodes for c in templates], default=1))
+
+    def evaluate(self, weights: np.ndarray, slots, rows, out_rows, col_offsets, out: np.ndarray
+                 ) -> None:
+        """Entry ``e``: the circuit in ``slots[e]`` on ``weights[rows[e]]``, its outputs into
+        ``out[out_rows[e]]`` at the columns from ``col_offsets[e]`` (None: 0, 1, ...)."""
+        if col_offsets is None:
+            col_offsets = [self.columns(tuple(range(out.shape[1])))] * len(slots)
+        if self._arrays is None:
+            self._arrays = self._build()
+        i64 = lambda x: np.fromiter(x, dtype=np.int64)  # noqa: E731
+        _interpret(*self._arrays, np.array(self._cols, dtype=np.int64),
+                   np.ascontiguousarray(weights, dtype=np.float64), i64(slots), i64(rows),
+                   i64(out_rows), i64(col_offsets), out)
+
+
+@numba.njit(cache=True, nogil=True, error_model="numpy")
+def _interpret(t_nodes, t_first, t_node_off, node_op, node_lo, node_hi, idx, t_out_off, outputs,
+               t_const, t_pos, t_neg, s_template, s_const, s_pos, s_neg, const, pos, neg,
+               max_nodes, cols, weights, e_slot, e_row, e_out_row, e_cols,
+               out):  # pragma: no cover (compiled; its Python is never run)
+    """The circuit interpreter: entry by entry, node by node (node order is topological),
+    each n-ary sum or product accumulated left to right, IEEE division (0/0 is nan)."""
+    v = np.empty(max_nodes)
+    for e in range(e_slot.shape[0]):
+        g, r = e_slot[e], e_row[e]
+        t = s_template[g]
+        nc, npos, nneg = t_const[t], t_pos[t], t_neg[t]
+        c0, p0, n0 = s_const[g], s_pos[g], s_neg[g]
+        for a in range(nc):
+            v[a] = const[c0 + a]
+        for a in range(npos):
+            v[nc + a] = weights[r, pos[p0 + a]]
+        for a in range(nneg):
+            v[nc + npos + a] = 1.0 - weights[r, neg[n0 + a]]
+        first, u0 = t_first[t], t_node_off[t]
+        for u in range(u0, t_node_off[t + 1]):
+            lo, hi, op = node_lo[u], node_hi[u], node_op[u]
+            acc = v[idx[lo]]
+            if op == 0:  # _ADD
+                for q in range(lo + 1, hi):
+                    acc = acc + v[idx[q]]
+            elif op == 1:  # _MUL
+                for q in range(lo + 1, hi):
+                    acc = acc * v[idx[q]]
+            elif op == 2:  # _DIV
+                acc = acc / v[idx[lo + 1]]
+            else:  # _COMP
+                acc = 1.0 - acc
+            v[first + u - u0] = acc
+        o0, c = t_out_off[t], e_cols[e]
+        for o in range(t_out_off[t + 1] - o0):
+            out[e_out_row[e], cols[c + o]] = v[outputs[o0 + o]]
 
 
 class _Tracer(Semiring):
@@ -260,17 +357,22 @@ class _Tracer(Semiring):
 
 def compile_circuit(pack: RulePack, atoms: Sequence[str],
                     fixed: Sequence[tuple[str, float]] = (),
-                    limits: Limits | None = None) -> Circuit:
+                    limits: Limits | None = None, labels: Sequence[str] | None = None,
+                    coins: bool = False) -> Circuit:
     """Ground + compile the pack with ``atoms`` as re-weightable input facts and ``fixed``
     (atom, probability) facts baked in (ProbLog then simplifies them away); trace the circuit.
+    ``labels``: the outputs (default: all of the pack's). ``coins``: annotated disjunctions
+    as independent coins (:mod:`dio_bench.oracle.rewrite`) and the SDD's vtree minimised
+    while compiling: what a pack past the limits as written is retried with.
 
     ProbLog runs in a bounded worker process: past ``limits`` (default :meth:`Limits.resolve`)
     this raises :class:`~dio_bench.oracle.bounded.LimitExceeded`; a ProbLog error is a
     :class:`~dio_bench.errors.RulePackError`.
     """
-    request = {"op": "compile", "program": pack.program_text, "labels": list(pack.labels),
+    request = {"op": "compile", "program": pack.program_text,
+               "labels": list(pack.labels if labels is None else labels),
                "atoms": list(atoms), "fixed": [[a, float(p)] for a, p in fixed],
-               "trusted": pack.trusted}
+               "trusted": pack.trusted, "coins": coins}
     try:
         reply, arrays = bounded.run(request, limits or Limits.resolve())
     except WorkerError as err:
@@ -280,15 +382,21 @@ def compile_circuit(pack: RulePack, atoms: Sequence[str],
 
 
 def trace_circuit(program_text: str, labels: Sequence[str], atoms: Sequence[str],
-                  fixed: Sequence[tuple[str, float]], engine) -> Circuit:
+                  fixed: Sequence[tuple[str, float]], engine, coins: bool = False) -> Circuit:
     """:func:`compile_circuit`'s work, in this process (the worker runs it): unbounded."""
     params = {atom: k for k, atom in enumerate(atoms)}
-    text = (program_text + "\n"
-            + "".join(f"dio_w({k})::{atom}.\n" for atom, k in params.items())
-            + "".join(f"{atom}.\n" if p == 1.0 else f"{p!r}::{atom}.\n" for atom, p in fixed)
-            + "".join(f"query({label}).\n" for label in labels))
+    inputs = ("".join(f"dio_w({k})::{atom}.\n" for atom, k in params.items())
+              + "".join(f"{atom}.\n" if p == 1.0 else f"{p!r}::{atom}.\n" for atom, p in fixed)
+              + "".join(f"query({label}).\n" for label in labels))
     tracer = _Tracer()
-    sdd = get_evaluatable("sdd").create_from(PrologString(text), engine=engine)
+    if coins:
+        program = coins_program(program_text)
+        for clause in PrologString(inputs):
+            program.add_clause(clause)
+        sdd = get_evaluatable("sdd").create_from(program, engine=engine, sdd_auto_gc=True)
+    else:
+        sdd = get_evaluatable("sdd").create_from(PrologString(program_text + "\n" + inputs),
+                                                 engine=engine)
     result = sdd.evaluate(semiring=tracer)
     by_name = {str(term): value for term, value in result.items()}
     outputs = [tracer.node(by_name.get(label, ("k", 0.0))) for label in labels]
@@ -375,6 +483,14 @@ def parse_fact(fact: str) -> tuple[str, float, tuple[str, int]] | None:
     return str(term), prob, (str(term.functor), term.arity)
 
 
+def _noisy_or(entries) -> dict:
+    """``(atom, p)`` pairs -> ``{atom: p}``, an atom given twice as two independent facts."""
+    combined: dict = {}
+    for atom, p in entries:
+        combined[atom] = 1.0 - (1.0 - combined[atom]) * (1.0 - p) if atom in combined else p
+    return combined
+
+
 class CompileLimitWarning(RuntimeWarning):
     """A circuit exceeded the compile limits; the engine answers from smaller circuits."""
 
@@ -384,18 +500,20 @@ class CompiledEngine:
 
     Three layers, each exact: an LRU memo of answers per fact list (an RL agent revisits the
     same local situations constantly), circuits per *key* (the facts outside the declared
-    universe) in an LRU cache backed by an on-disk cache, and batched numpy evaluation.
+    universe) in an LRU cache backed by an on-disk cache, and one interpreter call per batch
+    over every circuit its states need (:class:`Library`).
 
     Every compilation is bounded (``limits``: time and memory, see
     :mod:`dio_bench.oracle.bounded`). When the circuit over a key's whole universe exceeds a
-    limit, the states of that key are answered, still exactly, from circuits over only the
-    universe atoms each state has (few, usually), and when such a circuit exceeds the limit
-    too, by the reference engine (bounded as well). Once one universe circuit was past the
-    limits, the universe circuits of further keys are not attempted (those states take the
-    same exact path), so an engine spends the limit on them once, not once per key. This is
-    warned about once, counted in :meth:`stats` (``limit_exceeded``, ``limit_skipped``,
-    ``seen_compilations``, ``fallbacks``) and remembered in the disk cache, so the next trial
-    does not spend the limit again.
+    limit, the states of that key are answered, still exactly, from one circuit per label
+    group with the annotated disjunctions as coins (:meth:`_parts`); past the limit again,
+    from circuits over only the universe atoms each state has (few, usually), and when such
+    a circuit exceeds the limit too, by the reference engine (bounded as well). Once one
+    circuit of a kind was past the limits, that kind is not attempted for further keys (those
+    states take the next exact path), so an engine spends the limit once per kind, not once
+    per key. This is warned about once, counted in :meth:`stats` (``limit_exceeded``,
+    ``limit_skipped``, ``part_states``, ``seen_compilations``, ``deferred``, ``fallbacks``)
+    and remembered in the disk cache, so the next trial does not spend the limit again.
     """
 
     name = "compiled"
@@ -414,13 +532,21 @@ class CompiledEngine:
         self._circuits: OrderedDict[object, Circuit] = OrderedDict()
         self._over_limit: dict[object, str] = {}  # circuits known to exceed the limits
         self._universe_exceeded = False
+        self._parts_exceeded = False
+        self._groups: list[tuple[tuple[int, ...], frozenset[tuple[str, int]]]] | None = None
+        self._signatures: dict[str, tuple[str, int]] = {}
+        self._part_lists: dict[frozenset, list[tuple[tuple[int, ...], Circuit]]] = {}
         self._warned = False
         self._memo: OrderedDict[tuple[str, ...], np.ndarray] = OrderedDict()
+        self._library = Library()  # the circuits in use, for the interpreter
+        self._sightings: OrderedDict[object, int] = OrderedDict()  # deferred circuits' uses
+        self._generation = 0
         self._parsed: dict[str, tuple[str, float, bool, bool] | None] = {}
         self._disk = DiskCache.default() if disk_cache is True else (disk_cache or None)
         self._stats = {"states": 0, "batches": 0, "memo_hits": 0, "circuit_hits": 0,
                        "disk_hits": 0, "compilations": 0, "fallbacks": 0, "evictions": 0,
                        "limit_exceeded": 0, "limit_skipped": 0, "seen_compilations": 0,
+                       "deferred": 0, "part_states": 0,
                        "compile_s": 0.0, "eval_s": 0.0}
 
     def stats(self) -> dict[str, float]:
@@ -444,10 +570,21 @@ class CompiledEngine:
         return parsed
 
     def _circuit(self, key: object, atoms: Sequence[str] | None = None,
-                 fixed: Sequence[tuple[str, float]] | None = None) -> Circuit | None:
+                 fixed: Sequence[tuple[str, float]] | None = None,
+                 uses: int = 0, part: tuple[int, ...] | None = None) -> "Circuit | object | None":
         """The circuit for ``key`` (from memory, disk, or compiled); None past the limits.
         ``atoms`` are its weights (default: the universe), ``fixed`` the facts baked in
-        (default: the key's)."""
+        (default: the key's).
+
+        ``uses``: the states that want a circuit of only their own facts (no declared
+        universe, or past its limits). Compiling one costs about what the reference engine
+        takes for a state, and it pays only if it serves a second state (the answer memo
+        already serves a repeated one), so the first sighting of such a circuit is
+        :data:`DEFERRED` (its states go to the reference engine) and the second compiles it:
+        no path is slower than the reference engine on states it has not met.
+
+        ``part``: the label columns of a circuit for only those labels, compiled with the
+        annotated disjunctions as coins (:meth:`_parts`)."""
         circuit = self._circuits.get(key)
         if circuit is not None:
             self._circuits.move_to_end(key)
@@ -457,59 +594,126 @@ class CompiledEngine:
             return None
         if atoms is None:
             atoms, fixed = self._universe, sorted(key)
-        circuit = self._disk.load(self.pack, atoms, fixed) if self._disk else None
-        if (circuit is None and self._universe_exceeded and self._universe
-                and atoms is self._universe):
-            # one circuit over the whole universe was past the limits: the others (other keys)
-            # most likely are too; not spending the limit again for each is what bounds the
+        labels = None if part is None else [list(self.pack.labels)[c] for c in part]
+        variant = "" if part is None else "coins, labels " + ",".join(labels)
+        circuit = self._disk.load(self.pack, atoms, fixed, variant) if self._disk else None
+        if circuit is None and uses:
+            seen = self._sightings.pop(key, 0) + uses
+            if seen < 2:
+                if len(self._sightings) >= 65_536:
+                    self._sightings.popitem(last=False)
+                self._sightings[key] = seen
+                return DEFERRED
+        if circuit is None and (self._parts_exceeded if part is not None else
+                                self._universe_exceeded and atoms is self._universe):
+            # one circuit of this kind was past the limits: the others (other keys) most
+            # likely are too; not spending the limit again for each is what bounds the
             # engine's total compile time
             self._stats["limit_skipped"] += 1
-            self._over_limit[key] = "another universe circuit exceeded the limits"
+            self._over_limit[key] = "another circuit of the universe exceeded the limits"
             return None
         if circuit is not None:
             self._stats["disk_hits"] += 1
         else:
-            cause = self._disk.limit_hit(self.pack, atoms, fixed, self.limits) if self._disk else None
-            if cause is not None:
-                return self._exceeded(key, atoms, f"{cause} (in an earlier run)")
+            # a circuit over the whole universe past the limits for one key marks its kind for
+            # every key, on disk too: a parallel or later trial skips the others at once
+            markers = [(fixed, variant)] + ([((), variant + "|any key")]
+                                            if self._universe and atoms is self._universe else [])
+            for marked, tag in markers if self._disk else ():
+                cause = self._disk.limit_hit(self.pack, atoms, marked, self.limits, tag)
+                if cause is not None:
+                    return self._exceeded(key, atoms, f"{cause} (in an earlier run)", part)
             t0 = time.perf_counter()
             try:
-                circuit = compile_circuit(self.pack, atoms, fixed, self.limits)
+                circuit = compile_circuit(self.pack, atoms, fixed, self.limits, labels,
+                                          coins=part is not None)
             except LimitExceeded as err:
                 self._stats["compile_s"] += time.perf_counter() - t0
-                if self._disk:
-                    self._disk.mark_limit(self.pack, atoms, fixed, err.cause, self.limits)
-                return self._exceeded(key, atoms, str(err))
+                for marked, tag in markers if self._disk else ():
+                    self._disk.mark_limit(self.pack, atoms, marked, err.cause, self.limits, tag)
+                return self._exceeded(key, atoms, str(err), part)
             self._stats["compile_s"] += time.perf_counter() - t0
             self._stats["compilations"] += 1
             if self._disk:
-                self._disk.save(self.pack, atoms, fixed, circuit)
+                self._disk.save(self.pack, atoms, fixed, circuit, variant)
         self._circuits[key] = circuit
         if len(self._circuits) > self.max_circuits:
             self._circuits.popitem(last=False)
             self._stats["evictions"] += 1
         return circuit
 
-    def _exceeded(self, key: object, atoms: Sequence[str], cause: str) -> None:
+    def _exceeded(self, key: object, atoms: Sequence[str], cause: str,
+                  part: tuple[int, ...] | None = None) -> None:
         if len(self._over_limit) >= 65_536:
             self._over_limit.clear()
         self._over_limit[key] = cause
-        if atoms is self._universe:
+        if part is not None:
+            self._parts_exceeded = True
+        elif atoms is self._universe:
             self._universe_exceeded = True
         self._stats["limit_exceeded"] += 1
         if not self._warned and self._universe:  # (without a universe: an error follows)
             self._warned = True
             warnings.warn(f"{self.pack.source}: the circuit over {len(atoms)} input atoms exceeded "
                           f"the compile limits: {cause}; its states are answered exactly from "
-                          f"circuits over the atoms each state has (slower; see oracle.stats())",
+                          f"circuits per group of labels (annotated disjunctions as coins), "
+                          f"else over the atoms each state has (see oracle.stats())",
                           CompileLimitWarning, stacklevel=2)
         return None
+
+    def _label_groups(self) -> list[tuple[tuple[int, ...], frozenset[tuple[str, int]]]]:
+        """The labels split by the key predicates their rules reach: (label columns, key
+        signatures). A label that reaches none needs one circuit for every key."""
+        if self._groups is None:
+            depends, keys = self.pack.depends, self.pack.keys
+            by_keys: dict[frozenset, list[int]] = {}
+            for c, label in enumerate(self.pack.labels):
+                reach = keys if depends is None else frozenset(k for k in keys if k in depends[label])
+                by_keys.setdefault(reach, []).append(c)
+            self._groups = [(tuple(cols), reach) for reach, cols in by_keys.items()]
+        return self._groups
+
+    def _parts(self, key: frozenset) -> list[tuple[tuple[int, ...], Circuit]] | None:
+        """Past the limits with the pack as written: one circuit per label group, each over
+        the universe with only the key facts its labels reach, annotated disjunctions as
+        coins and the vtree minimised. None if one of them is past the limits too."""
+        parts = self._part_lists.get(key)
+        if parts is not None:
+            self._stats["circuit_hits"] += len(parts)
+            return parts
+        if self._parts_exceeded:  # one part was past the limits: none is compiled any more
+            return None
+        parts = []
+        # the groups that reach no key first: one circuit for every key, so a failure shows
+        # before any per-key circuit is compiled in vain
+        for cols, reach in sorted(self._label_groups(), key=lambda group: len(group[1])):
+            sub = frozenset(item for item in key if self._signature(item[0]) in reach)
+            circuit = self._circuit(("part", cols, sub), self._universe, sorted(sub), part=cols)
+            if circuit is None:
+                return None
+            parts.append((cols, circuit))
+        if len(self._part_lists) >= self.max_circuits:  # (bounded like the circuit cache)
+            self._part_lists.clear()
+        self._part_lists[key] = parts
+        return parts
+
+    def _signature(self, atom: str) -> tuple[str, int]:
+        sig = self._signatures.get(atom)
+        if sig is None:
+            term = Term.from_string(atom)
+            if len(self._signatures) >= 65_536:
+                self._signatures.clear()
+            sig = self._signatures[atom] = (str(term.functor), term.arity)
+        return sig
 
     def query_batch(self, batch: Sequence[Sequence[str]]) -> np.ndarray:
         """``[batch, labels]`` probabilities, columns in label declaration order."""
         out = np.empty((len(batch), len(self.pack.labels)))
-        groups: dict[frozenset, list[tuple[int, tuple[str, ...], dict[int, float]]]] = {}
         memo, parsed_get, stats = self._memo, self._parsed.get, self._stats
+        groups: dict[frozenset, list[int]] = {}  # key -> pending states
+        pending: list[tuple[int, tuple[str, ...], int, int]] = []  # (i, memo key, cols range)
+        cols: list[int] = []  # universe columns of the pending states' facts, state after state
+        vals: list[float] = []
         for i, facts in enumerate(batch):
             memo_key = tuple(facts)
             hit = memo.get(memo_key)
@@ -518,53 +722,106 @@ class CompiledEngine:
                 out[i] = hit
                 stats["memo_hits"] += 1
                 continue
-            weights: dict[int, float] | None = {}  # universe column -> weight
-            key: dict[str, float] = {}  # other atoms -> probability, baked into the circuit
+            mark = len(cols)
+            key: list[tuple[str, float]] = []  # other atoms, baked into the circuit
             for fact in facts:
                 parsed = parsed_get(fact)
                 if parsed is None:
                     parsed = self._parse(fact)
                 if parsed is None or parsed is _NOT_PLAIN:
-                    weights = None
                     break
                 atom, p, col = parsed
                 if col >= 0:
-                    # the same atom asserted twice: independent facts, P = 1 - prod(1 - p)
-                    weights[col] = 1.0 - (1.0 - weights[col]) * (1.0 - p) if col in weights else p
+                    cols.append(col)
+                    vals.append(p)
                 elif col == -1:
-                    key[atom] = 1.0 - (1.0 - key[atom]) * (1.0 - p) if atom in key else p
+                    key.append((atom, p))
                 # col == -2: the predicate occurs nowhere in the pack, it cannot matter
-            if weights is None:
-                out[i] = self._reference.query(facts)
-                stats["fallbacks"] += 1
-                self._remember(memo_key, out[i])
+            else:
+                if len(key) > 1 and len({atom for atom, _ in key}) < len(key):
+                    key = list(_noisy_or(key).items())
+                groups.setdefault(frozenset(key), []).append(len(pending))
+                pending.append((i, memo_key, mark, len(cols)))
                 continue
-            groups.setdefault(frozenset(key.items()), []).append((i, memo_key, weights))
+            del cols[mark:], vals[mark:]
+            out[i] = self._reference.query(facts)
+            stats["fallbacks"] += 1
+            self._remember(memo_key, out[i])
+        weights = self._weight_matrix(pending, cols, vals)
+        entries: tuple[list[int], list[int], list[int], list[int]] = ([], [], [], [])
+        all_labels = self._library.columns(tuple(range(out.shape[1])))
         jobs, job_members = [], []
+        answered: list[int] = []  # pending states answered from circuits of the universe
         for key, members in groups.items():
-            circuit = self._circuit(key)
-            if circuit is None:  # past the limits: smaller circuits, then the reference
-                self._seen_jobs(key, members, out, jobs, job_members)
+            circuit = self._circuit(key, uses=0 if self._universe else len(members))
+            if circuit is DEFERRED:  # no universe: the key is every fact, one answer serves all
+                answer = self._reference.query(pending[members[0]][1])
+                for r in members:
+                    i, memo_key = pending[r][:2]
+                    out[i] = answer
+                    self._remember(memo_key, answer)
+                stats["fallbacks"] += len(members)
+                stats["deferred"] += len(members)
                 continue
-            w = np.zeros((len(members), max(len(self._universe), 1)))
-            rows, cols, vals = [], [], []
-            for r, (_, _, weights) in enumerate(members):
-                rows.extend([r] * len(weights))
-                cols.extend(weights)
-                vals.extend(weights.values())
-            w[rows, cols] = vals
-            jobs.append((circuit, w))
-            job_members.append(members)
+            parts = [(None, circuit)] if circuit is not None else (
+                self._parts(key) if self._universe else None)
+            if parts is None:  # past the limits: smaller circuits, then the reference
+                self._seen_jobs(key, [(pending[r][0], pending[r][1],
+                                       {c: weights[r, c] for c in cols[pending[r][2]:pending[r][3]]})
+                                      for r in members], out, jobs, job_members)
+                continue
+            if circuit is None:
+                stats["part_states"] += len(members)
+            for label_cols, part in parts:
+                slot = self._slot(part)
+                offset = all_labels if label_cols is None else self._library.columns(label_cols)
+                entries[0].extend([slot] * len(members))
+                entries[1].extend(members)
+                entries[2].extend(pending[r][0] for r in members)
+                entries[3].extend([offset] * len(members))
+            answered.extend(members)
         t0 = time.perf_counter()
-        results = evaluate_many(jobs)
-        stats["eval_s"] += time.perf_counter() - t0
-        for members, values in zip(job_members, results):
+        if entries[0]:
+            self._library.evaluate(weights, *entries, out)
+        for r in answered:
+            i, memo_key = pending[r][:2]
+            self._remember(memo_key, out[i])
+        for members, values in zip(job_members, evaluate_many(jobs)):
             for r, (i, memo_key, _) in enumerate(members):
                 out[i] = values[r]
                 self._remember(memo_key, values[r])
+        stats["eval_s"] += time.perf_counter() - t0
         stats["states"] += len(batch)
         stats["batches"] += 1
         return out
+
+    def _weight_matrix(self, pending, cols: list[int], vals: list[float]) -> np.ndarray:
+        """``[pending states, universe]`` weights: absent atoms 0, an atom asserted twice in one
+        state two independent facts (P = 1 - prod(1 - p), in fact order)."""
+        weights = np.zeros((len(pending), max(len(self._universe), 1)))
+        if not cols:
+            return weights
+        rows = np.repeat(np.arange(len(pending)), [end - mark for _, _, mark, end in pending])
+        flat = rows * weights.shape[1] + np.array(cols)
+        if len(np.unique(flat)) == len(flat):
+            weights.flat[flat] = vals
+            return weights
+        for r, (_, _, mark, end) in enumerate(pending):
+            entries = _noisy_or(zip(cols[mark:end], vals[mark:end]))
+            weights[r, list(entries)] = list(entries.values())
+        return weights
+
+    def _slot(self, circuit: Circuit) -> int:
+        """``circuit``'s slot in the library (registered on first use)."""
+        slot = getattr(circuit, "_slot", None)
+        if slot is not None and slot[0] == self._generation:
+            return slot[1]
+        if len(self._library) > 4 * self.max_circuits + 64:  # evicted circuits' slots: anew
+            self._library = Library()
+            self._generation += 1
+        index = self._library.slot(circuit)
+        circuit._slot = (self._generation, index)
+        return index
 
     def _seen_jobs(self, key, members, out, jobs, job_members) -> None:
         """States whose key's universe circuit is past the limits: one circuit per set of
@@ -578,8 +835,12 @@ class CompiledEngine:
             circuit = None
             if len(cols) < len(self._universe):  # else it is the circuit that failed
                 before = self._stats["compilations"]
-                circuit = self._circuit(("seen", key, cols), atoms, fixed)
+                circuit = self._circuit(("seen", key, cols), atoms, fixed,
+                                        uses=len(sub) if cols else 0)
                 self._stats["seen_compilations"] += self._stats["compilations"] - before
+            if circuit is DEFERRED:
+                self._stats["deferred"] += len(sub)
+                circuit = None
             if circuit is None:
                 if not cols:  # the reference would run the very program that failed
                     cause = self._over_limit.get(("seen", key, cols)) or self._over_limit.get(key)
@@ -625,9 +886,11 @@ class DiskCache:
             return None  # DIO_BENCH_CACHE= (empty) turns the disk cache off
         return cls(Path(path) if path else Path.home() / ".cache" / "dio-bench" / "circuits")
 
-    def _path(self, pack: RulePack, atoms: Sequence[str], fixed: Sequence[tuple[str, float]]) -> Path:
+    def _path(self, pack: RulePack, atoms: Sequence[str], fixed: Sequence[tuple[str, float]],
+              variant: str = "") -> Path:
+        """``variant``: how a circuit other than the pack's whole one was compiled."""
         ident = "\n".join([str(self.FORMAT), problog.version.version, pack.sha256, *atoms, "--",
-                           *(f"{p!r}::{a}" for a, p in fixed)])
+                           *(f"{p!r}::{a}" for a, p in fixed), *(["--", variant] if variant else [])])
         h = hashlib.sha256(ident.encode()).hexdigest()
         return self.root / h[:2] / f"{h}.npz"
 
@@ -649,10 +912,10 @@ class DiskCache:
                     and all(a.size == 0 or (a.min() >= 0 and a.max() <= n_nodes) for a in nodes))
 
     def load(self, pack: RulePack, atoms: Sequence[str],
-             fixed: Sequence[tuple[str, float]]) -> Circuit | None:
+             fixed: Sequence[tuple[str, float]], variant: str = "") -> Circuit | None:
         """The cached circuit, verified (its digest, its constants and indices), else None:
         a cache is a folder anyone with access may have written, never trusted as it is."""
-        path = self._path(pack, atoms, fixed)
+        path = self._path(pack, atoms, fixed, variant)
         try:
             with np.load(path, allow_pickle=False) as z:
                 if [str(a) for a in z["params"]] != list(atoms):
@@ -668,9 +931,9 @@ class DiskCache:
             return None  # absent, unreadable or not verified: compile again
 
     def limit_hit(self, pack: RulePack, atoms: Sequence[str], fixed: Sequence[tuple[str, float]],
-                  limits: Limits) -> str | None:
+                  limits: Limits, variant: str = "") -> str | None:
         """The cause, if compiling this circuit exceeded limits at least as generous before."""
-        path = self._path(pack, atoms, fixed).with_suffix(".limit.json")
+        path = self._path(pack, atoms, fixed, variant).with_suffix(".limit.json")
         try:
             seen = json.loads(path.read_text())
             if limits.seconds <= float(seen["seconds"]) and limits.memory_mb <= int(seen["memory_mb"]):
@@ -680,9 +943,9 @@ class DiskCache:
         return None
 
     def mark_limit(self, pack: RulePack, atoms: Sequence[str], fixed: Sequence[tuple[str, float]],
-                   cause: str, limits: Limits) -> None:
+                   cause: str, limits: Limits, variant: str = "") -> None:
         """Remember that this circuit exceeded ``limits`` (``cause``: time or memory)."""
-        path = self._path(pack, atoms, fixed).with_suffix(".limit.json")
+        path = self._path(pack, atoms, fixed, variant).with_suffix(".limit.json")
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".json")
@@ -694,8 +957,8 @@ class DiskCache:
             pass
 
     def save(self, pack: RulePack, atoms: Sequence[str], fixed: Sequence[tuple[str, float]],
-             c: Circuit) -> None:
-        path = self._path(pack, atoms, fixed)
+             c: Circuit, variant: str = "") -> None:
+        path = self._path(pack, atoms, fixed, variant)
         try:
             path.parent.mkdir(parents=True, exist_ok=True)
             fd, tmp = tempfile.mkstemp(dir=path.parent, suffix=".npz")

@@ -110,6 +110,10 @@ class RulePack:
     includes: tuple[str, ...] = ()
     #: (file, line) of each line of :attr:`text`; None: every line is the pack's own
     line_map: tuple[tuple[str, int], ...] | None = field(default=None, repr=False, compare=False)
+    #: per label, the (functor, arity) of everything its rules reach (an over-approximation);
+    #: None where facts could matter to a label unseen (dynamic goals, evidence)
+    depends: dict[str, frozenset[tuple[str, int]]] | None = field(default=None, repr=False,
+                                                                   compare=False)
 
     @property
     def sha256(self) -> str:
@@ -235,10 +239,36 @@ class RulePack:
                 continue  # declaring an input does not make it matter to any label
             _collect(clause, mentioned)
         dynamic = any(sig in mentioned for sig in _DYNAMIC_GOALS)
+        coupled = dynamic or ("evidence", 1) in mentioned or ("evidence", 2) in mentioned
         return cls(text=text, source=source, labels=labels, inputs=inputs,
                    keys=frozenset(keys), input_guards=_input_guards(sigs),
                    mentioned=None if dynamic else frozenset(mentioned), trusted=trusted,
-                   includes=includes, line_map=line_map)
+                   includes=includes, line_map=line_map,
+                   depends=None if coupled else _label_dependencies(clauses, labels))
+
+
+def _label_dependencies(clauses: list, labels: dict[str, float]
+                        ) -> dict[str, frozenset[tuple[str, int]]]:
+    """Per label, every (functor, arity) reachable from it through rule bodies: what its
+    probability can depend on (terms in arguments count too, so this over-approximates)."""
+    graph: dict[tuple[str, int], set[tuple[str, int]]] = {}
+    for clause in clauses:
+        body = getattr(clause, "body", None)
+        used: set[tuple[str, int]] = set()
+        if body is not None:
+            _collect(body, used)
+        for head, _prob in _heads(clause):
+            graph.setdefault((str(head.functor), head.arity), set()).update(used)
+    depends = {}
+    for label in labels:
+        seen, todo = {(label, 0)}, [(label, 0)]
+        while todo:
+            for sig in graph.get(todo.pop(), ()):
+                if sig not in seen:
+                    seen.add(sig)
+                    todo.append(sig)
+        depends[label] = frozenset(seen)
+    return depends
 
 
 def _line_of(program: PrologString, term: object) -> int | None:

@@ -5,8 +5,9 @@ its standard input and answers on its standard output; the file descriptors are 
 first, so that whatever ProbLog prints (``write/1`` of a trusted pack) goes to stderr and never
 into the protocol. Requests:
 
-* ``{"op": "compile", "program", "labels", "atoms", "fixed", "trusted"}``: a traced circuit
-  (an ``.npz`` frame with the flat circuit's arrays);
+* ``{"op": "compile", "program", "labels", "atoms", "fixed", "trusted", "coins"}``: a traced
+  circuit (an ``.npz`` frame with the flat circuit's arrays); ``coins``: annotated
+  disjunctions as independent coins, the vtree minimised;
 * ``{"op": "query", "program", "labels", "trusted"}``: ProbLog's probabilities of the labels;
 * ``{"op": "inputs", "program", "trusted"}``: the answers of ``dio_input(X)``.
 
@@ -128,7 +129,7 @@ def _handle(request: dict, channel: _Channel) -> tuple[dict, dict | None]:
     if op == "compile":
         circuit = trace_circuit(request["program"], request["labels"], request["atoms"],
                                 [(a, float(p)) for a, p in request["fixed"]],
-                                make_engine(trusted, grounded))
+                                make_engine(trusted, grounded), bool(request.get("coins")))
         arrays = {k: getattr(circuit, k) for k in Circuit.ARRAYS}
         return {"event": "done", "n_nodes": circuit.n_nodes}, arrays
     if op == "query":
