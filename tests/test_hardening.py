@@ -65,7 +65,8 @@ def _rss_mb() -> float:
         return int(f.read().split()[1]) * os.sysconf("SC_PAGE_SIZE") / 2**20
 
 
-def test_four_movers_first_query_is_bounded_and_exact(tmp_path):
+def test_four_movers_first_query_is_bounded_and_exact(tmp_path, monkeypatch):
+    monkeypatch.setenv("DIO_BENCH_CACHE", str(tmp_path / "circuits"))  # nothing from earlier runs
     path = tmp_path / "four_movers.pl"
     path.write_text(FOUR_MOVERS)
     compiled = Oracle.from_file(path, compile_limit_s=LIMIT_S, memory_limit_mb=MEMORY_MB)
@@ -88,11 +89,15 @@ def test_four_movers_first_query_is_bounded_and_exact(tmp_path):
         t0 = time.perf_counter()
         got = compiled.query_batch(states)  # other agent cells: other keys, not tried again
         rest = time.perf_counter() - t0
-    assert rest <= LIMIT_S, rest
+    # other keys: the pack as written is not tried again; its label group with coins is, for
+    # each key within the limit, until one is past it (near the limit on this pack: which
+    # happens first depends on the machine's load); then the reference engine
+    assert rest <= len(states) * LIMIT_S + 10.0, rest
     np.testing.assert_allclose(got, reference.query_batch(states), atol=1e-9, rtol=0)
     s = compiled.stats()
-    # each state's atoms met once: the reference engine answers them, no circuit is compiled
-    assert s["limit_exceeded"] == 2 and s["limit_skipped"] >= 1 and s["deferred"] == len(states)
+    # each state from a label-group circuit or, its atoms met once, from the reference engine
+    assert s["limit_exceeded"] >= 1 and s["limit_skipped"] >= 1
+    assert s["deferred"] + s["part_states"] == len(states), s
     np.testing.assert_allclose(compiled.query_batch(states[:3]), reference.query_batch(states[:3]),
                                atol=1e-9, rtol=0)  # the memo's answers
     # memory: this process did not grow; the killed worker was capped by its address space

@@ -4,7 +4,8 @@ How it stays exact: the input facts are compiled as probabilistic facts whose pr
 placeholders, and ProbLog's own SDD evaluation is run once with a *tracing* semiring, which
 records every sum, product, complement and normalisation ProbLog performs (smoothing and
 annotated-disjunction constraints included) as a flat arithmetic circuit. Evaluating that
-circuit with the real weights of a batch is then plain arithmetic, node by node. A fact that is absent gets weight 0, one asserted plainly weight 1.
+circuit with the real weights of a batch is then plain arithmetic, node by node. A fact that
+is absent gets weight 0, one asserted plainly weight 1.
 
 Which circuit answers a query: the facts are split into atoms of the rule pack's declared
 universe (``dio_input/1``: re-weightable, absent ones weigh 0) and the rest, the *key* (atoms
@@ -190,7 +191,8 @@ class Library:
                 i64(node_off), cat([c._node_op for c in templates], np.int64), node_lo, node_hi,
                 cat([c.idx for c in templates], np.int64), i64(out_off),
                 cat([c.outputs for c in templates], np.int64),
-                i64([len(c.const_val) for c in templates]), i64([len(c.pos_col) for c in templates]),
+                i64([len(c.const_val) for c in templates]),
+                i64([len(c.pos_col) for c in templates]),
                 i64([len(c.neg_col) for c in templates]), i64([t for t, _ in self._slots]),
                 i64(slot_off["const"][:-1]), i64(slot_off["pos"][:-1]), i64(slot_off["neg"][:-1]),
                 cat([c.const_val for _, c in self._slots], np.float64),
@@ -668,7 +670,8 @@ class CompiledEngine:
             depends, keys = self.pack.depends, self.pack.keys
             by_keys: dict[frozenset, list[int]] = {}
             for c, label in enumerate(self.pack.labels):
-                reach = keys if depends is None else frozenset(k for k in keys if k in depends[label])
+                reach = (keys if depends is None
+                         else frozenset(k for k in keys if k in depends[label]))
                 by_keys.setdefault(reach, []).append(c)
             self._groups = [(tuple(cols), reach) for reach, cols in by_keys.items()]
         return self._groups
@@ -766,9 +769,10 @@ class CompiledEngine:
             parts = [(None, circuit)] if circuit is not None else (
                 self._parts(key) if self._universe else None)
             if parts is None:  # past the limits: smaller circuits, then the reference
-                self._seen_jobs(key, [(pending[r][0], pending[r][1],
-                                       {c: weights[r, c] for c in cols[pending[r][2]:pending[r][3]]})
-                                      for r in members], out, jobs, job_members)
+                seen = [(pending[r][0], pending[r][1],
+                         {c: weights[r, c] for c in cols[pending[r][2]:pending[r][3]]})
+                        for r in members]
+                self._seen_jobs(key, seen, out, jobs, job_members)
                 continue
             if circuit is None:
                 stats["part_states"] += len(members)
@@ -890,7 +894,8 @@ class DiskCache:
               variant: str = "") -> Path:
         """``variant``: how a circuit other than the pack's whole one was compiled."""
         ident = "\n".join([str(self.FORMAT), problog.version.version, pack.sha256, *atoms, "--",
-                           *(f"{p!r}::{a}" for a, p in fixed), *(["--", variant] if variant else [])])
+                           *(f"{p!r}::{a}" for a, p in fixed),
+                           *(["--", variant] if variant else [])])
         h = hashlib.sha256(ident.encode()).hexdigest()
         return self.root / h[:2] / f"{h}.npz"
 
