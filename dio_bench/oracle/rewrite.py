@@ -21,6 +21,10 @@ from __future__ import annotations
 from problog.logic import And, AnnotatedDisjunction, Clause, Constant, Not, Or, Term, Var
 from problog.program import PrologString, SimpleProgram
 
+# the pack loader's bounded evaluation of a probability (None: not a constant, e.g. a variable
+# or a tunable, and that disjunction is kept as it is)
+from dio_bench.oracle.rulepack import _number
+
 #: a coin's q at or above this is 1: the head takes what is left
 _CERTAIN = 1.0 - 1e-15
 
@@ -34,13 +38,6 @@ def _variables(terms) -> list[Var]:
         for var in term.variables():
             found.setdefault(str(var), var)
     return [found[name] for name in sorted(found)]
-
-
-def _number(term: Term) -> float | None:
-    try:
-        return float(term.compute_value())
-    except Exception:  # a probability that is not a constant (a variable, a tunable): kept
-        return None
 
 
 def _coin_clauses(index: int, heads: list[Term], body: Term | None) -> list | None:
