@@ -52,3 +52,16 @@ def test_the_scenario_cards_are_the_registry_s():
     text = (ROOT / "docs" / "scenarios.md").read_text()
     assert cards.page() == text  # regenerate: python -m dio_bench.report.cards
     assert all(f"## {name}\n" in text for name in registry())
+
+
+def test_the_readme_repeats_the_index_s_standings():
+    from dio_bench.report.publish import STANDINGS_BEGIN, STANDINGS_END
+
+    def block(text: str) -> str:
+        assert text.count(STANDINGS_BEGIN) == 1 and text.count(STANDINGS_END) == 1
+        return text[text.index(STANDINGS_BEGIN):text.index(STANDINGS_END)]
+
+    index = (ROOT / "leaderboards" / "README.md").read_text()
+    # after a regeneration: copy the index's lines between the markers into the README
+    assert block((ROOT / "README.md").read_text()) == block(index)
+    assert block(index).count("\n- **") >= 3  # a line per family

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pandas as pd
 
 from dio_bench import export
 from dio_bench.report.leaderboard import best_arms_markdown, findings, section
@@ -230,7 +231,7 @@ def test_metric_directions_are_declared_not_guessed():
 
 
 def test_the_constrained_ranking_orders_the_arms_within_the_limit_by_success():
-    from dio_bench.report.leaderboard import constrained_markdown, episode_costs
+    from dio_bench.report.leaderboard import constrained, constrained_markdown, episode_costs
 
     df = rows(4)
     # none: cost 0.3 (from its failures: no recorded cost); dio beta 1: cost 0.05, success
@@ -243,7 +244,9 @@ def test_the_constrained_ranking_orders_the_arms_within_the_limit_by_success():
     np.testing.assert_allclose(episode_costs(df), np.where(beta == 0, 0.3,
                                                            np.where(beta == 1, 0.05, 0.08)))
     cells, _ = section(df)
-    table = constrained_markdown(df, cells, 0.1).splitlines()[2:]
+    ranking = constrained(df, cells, 0.1)
+    assert [r.rank for r in ranking] == [1, 2, None]
+    table = constrained_markdown(ranking, 0.1).splitlines()[2:]
     assert table[0].startswith("| 1 | dio | p.pl | 10 | 0.080")
     assert table[1].startswith("| 2 | dio | p.pl | 1 | 0.050")
     assert table[2].startswith("| – | none | – | 0 | 0.300") and table[2].count(" no |") == 1
@@ -290,3 +293,39 @@ def test_the_cross_scenario_table_marks_an_interim_arm():
     df = rows().assign(name="gridworld-minimal", scenario="gridworld-minimal")
     table = headline.cross_table([(key, section(g)[1]) for key, g in df.groupby(SECTION)], df)
     assert "(interim: 8 of 20 seeds)" in table[3]
+
+
+def test_the_standings_place_dio_and_each_baseline_per_family():
+    from dio_bench.report import headline
+    from dio_bench.report.leaderboard import Ranked
+    from dio_bench.report.stats import Estimate
+
+    def entry(rank, method, label=None):
+        one = Estimate(0.0, 0.0, 0.0, 1)
+        return Ranked(rank, label or method, pd.Series({"method": method}), one, one)
+
+    def key(name):
+        return (name, "ppo", "{}", "full", 1000)
+
+    comps = pd.DataFrame({"diff": [Estimate(0.0, 0.0, 0.0, 5)]})
+    rankings = {
+        # dio leads; the Lagrangian is within the limit, the logic shield is not
+        key("highway-sparse"): [entry(1, "dio"), entry(2, "dio"), entry(3, "lagrangian"),
+                                entry(None, "plpg"), entry(None, "none")],
+        # the shield leads, dio is outside the limit
+        key("highway-intermediate"): [entry(1, "shield", "shield τ=0.1"),
+                                      entry(None, "dio"), entry(None, "lagrangian")],
+        # no baseline ran here
+        key("highway-dense"): [entry(None, "dio"), entry(None, "none")],
+    }
+    sections = [(k, comps) for k in rankings]
+    lines = headline.standings(sections, rankings, ["lagrangian", "plpg", "dio-lagrangian"])
+    assert lines == [
+        "- **highway**: `dio` 1st on sparse, outside the limit on intermediate; `lagrangian` "
+        "3rd on sparse, outside the limit on intermediate; `plpg` outside the limit on sparse; "
+        "1st on intermediate: `shield τ=0.1`; the baselines have not run on dense yet."]
+    # a family whose scenarios no baseline reached says so
+    only = {key("highway-dense"): rankings[key("highway-dense")]}
+    assert headline.standings([(key("highway-dense"), comps)], only, ["plpg"]) == [
+        "- **highway**: `dio` outside the limit on dense; no entry within the limit on dense; "
+        "the baselines have not run on its scenarios yet."]

@@ -194,6 +194,12 @@ def experiment(name: str) -> dict[str, Any]:
     return known[name]
 
 
+def baselines() -> list[str]:
+    """The field's baselines that the leaderboards' standings place ``dio`` against (the
+    ``leaderboard`` experiment's ``baselines``)."""
+    return list(experiment("leaderboard").get("baselines", []))
+
+
 def representatives() -> list[Scenario]:
     """One scenario per registered family: its ``-intermediate`` one, else its first."""
     out = []

@@ -86,6 +86,9 @@ experiments:
   leaderboard:
     about: every registered scenario's full leaderboard, one page each
     budget: full
+    # the field's baselines: where `dio` stands against them, per family, is a line of the
+    # leaderboards' index (and of the README)
+    baselines: [lagrangian, dio-lagrangian, plpg]
     blocks:
       - {scenario: registered, methods: [dio, penalty, placebo]}
       # the field's baselines, one arm each (no weight axis): PPO-Lagrangian on the realised

@@ -17,8 +17,10 @@ not plain ground facts (rules, disjunctions) go to the reference engine.
 
 Evaluation is one call of a compiled interpreter (numba) per batch, over every circuit its
 states need, whatever their number: a batch whose states have many keys costs what its nodes
-cost, not a numpy call per circuit level. Sums and products accumulate left to right, so an
-answer does not depend on which other states share its batch.
+cost, not a numpy call per circuit level. The states of one circuit structure are computed
+side by side (each node's operation one vectorised loop over up to 32 states); each state's
+sums and products still accumulate left to right, so an answer does not depend on which other
+states share its batch.
 
 Every compilation runs in a bounded worker process (:mod:`dio_bench.oracle.bounded`: a time
 and a memory limit, in any thread). Past a limit the engine falls back, exactly, first to one
@@ -80,7 +82,7 @@ class Circuit:
     ``bounds[k]:bounds[k+1]`` with operation ``level_op[k]`` from the operand nodes
     ``idx[ib[k]:ib[k+1]]``, its ``j``-th node taking operands from ``starts[bounds[k] + j]`` on.
     So node order is topological, and the interpreter (:class:`Library`) computes the nodes in
-    that order, state by state.
+    that order.
     """
 
     params: dict[str, int]          # canonical atom text -> weight column
@@ -148,6 +150,7 @@ class Library:
         self._columns: dict[tuple[int, ...], int] = {}  # output columns -> offset in _cols
         self._cols: list[int] = []
         self._arrays: tuple | None = None
+        self._slot_template = np.zeros(0, dtype=np.int64)  # slot -> structure, once built
 
     def __len__(self) -> int:
         return len(self._slots)
@@ -183,6 +186,7 @@ class Library:
                                     else np.zeros(0, dtype))
         node_lo = cat([c._node_lo + off for c, off in zip(templates, idx_off)], np.int64)
         node_hi = cat([c._node_hi + off for c, off in zip(templates, idx_off)], np.int64)
+        self._slot_template = i64([t for t, _ in self._slots])
         slot_off = {k: [0] for k in ("const", "pos", "neg")}
         for _, c in self._slots:
             for k, a in (("const", c.const_val), ("pos", c.pos_col), ("neg", c.neg_col)):
@@ -193,7 +197,7 @@ class Library:
                 cat([c.outputs for c in templates], np.int64),
                 i64([len(c.const_val) for c in templates]),
                 i64([len(c.pos_col) for c in templates]),
-                i64([len(c.neg_col) for c in templates]), i64([t for t, _ in self._slots]),
+                i64([len(c.neg_col) for c in templates]), self._slot_template,
                 i64(slot_off["const"][:-1]), i64(slot_off["pos"][:-1]), i64(slot_off["neg"][:-1]),
                 cat([c.const_val for _, c in self._slots], np.float64),
                 cat([c.pos_col for _, c in self._slots], np.int64),
@@ -209,48 +213,81 @@ class Library:
         if self._arrays is None:
             self._arrays = self._build()
         i64 = lambda x: np.fromiter(x, dtype=np.int64)  # noqa: E731
+        slots = i64(slots)
+        # the interpreter takes the entries of one circuit structure side by side
+        order = np.argsort(self._slot_template[slots], kind="stable")
         _interpret(*self._arrays, np.array(self._cols, dtype=np.int64),
-                   np.ascontiguousarray(weights, dtype=np.float64), i64(slots), i64(rows),
-                   i64(out_rows), i64(col_offsets), out)
+                   np.ascontiguousarray(weights, dtype=np.float64), slots, i64(rows),
+                   i64(out_rows), i64(col_offsets), order, out)
+
+
+#: states evaluated side by side: node values are a [nodes, _LANES] block, so each node's
+#: operation runs over the states of a group in one vectorised loop
+_LANES = 32
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
 def _interpret(t_nodes, t_first, t_node_off, node_op, node_lo, node_hi, idx, t_out_off, outputs,
                t_const, t_pos, t_neg, s_template, s_const, s_pos, s_neg, const, pos, neg,
-               max_nodes, cols, weights, e_slot, e_row, e_out_row, e_cols,
+               max_nodes, cols, weights, e_slot, e_row, e_out_row, e_cols, order,
                out):  # pragma: no cover (compiled; its Python is never run)
-    """The circuit interpreter: entry by entry, node by node (node order is topological),
-    each n-ary sum or product accumulated left to right, IEEE division (0/0 is nan)."""
-    v = np.empty(max_nodes)
-    for e in range(e_slot.shape[0]):
-        g, r = e_slot[e], e_row[e]
-        t = s_template[g]
+    """The circuit interpreter. Entries in ``order`` (grouped by circuit structure) are taken
+    up to ``_LANES`` of one structure at a time; node by node (node order is topological),
+    each node computed for all of them. Each state's n-ary sums and products accumulate left to
+    right, as one state alone would (IEEE division: 0/0 is nan), so an answer does not depend
+    on the batch."""
+    v = np.empty((max_nodes, _LANES))
+    n_entries = order.shape[0]
+    i = 0
+    while i < n_entries:
+        t = s_template[e_slot[order[i]]]
+        j = i + 1
+        while j < n_entries and j - i < _LANES and s_template[e_slot[order[j]]] == t:
+            j += 1
+        m = j - i
         nc, npos, nneg = t_const[t], t_pos[t], t_neg[t]
-        c0, p0, n0 = s_const[g], s_pos[g], s_neg[g]
-        for a in range(nc):
-            v[a] = const[c0 + a]
-        for a in range(npos):
-            v[nc + a] = weights[r, pos[p0 + a]]
-        for a in range(nneg):
-            v[nc + npos + a] = 1.0 - weights[r, neg[n0 + a]]
+        for b in range(m):
+            e = order[i + b]
+            g, r = e_slot[e], e_row[e]
+            c0, p0, n0 = s_const[g], s_pos[g], s_neg[g]
+            for a in range(nc):
+                v[a, b] = const[c0 + a]
+            for a in range(npos):
+                v[nc + a, b] = weights[r, pos[p0 + a]]
+            for a in range(nneg):
+                v[nc + npos + a, b] = 1.0 - weights[r, neg[n0 + a]]
         first, u0 = t_first[t], t_node_off[t]
         for u in range(u0, t_node_off[t + 1]):
             lo, hi, op = node_lo[u], node_hi[u], node_op[u]
-            acc = v[idx[lo]]
-            if op == 0:  # _ADD
-                for q in range(lo + 1, hi):
-                    acc = acc + v[idx[q]]
-            elif op == 1:  # _MUL
-                for q in range(lo + 1, hi):
-                    acc = acc * v[idx[q]]
-            elif op == 2:  # _DIV
-                acc = acc / v[idx[lo + 1]]
-            else:  # _COMP
-                acc = 1.0 - acc
-            v[first + u - u0] = acc
-        o0, c = t_out_off[t], e_cols[e]
-        for o in range(t_out_off[t + 1] - o0):
-            out[e_out_row[e], cols[c + o]] = v[outputs[o0 + o]]
+            d = first + u - u0
+            s = idx[lo]
+            if op == 2:  # _DIV
+                s2 = idx[lo + 1]
+                for b in range(m):
+                    v[d, b] = v[s, b] / v[s2, b]
+            elif op == 3:  # _COMP
+                for b in range(m):
+                    v[d, b] = 1.0 - v[s, b]
+            else:
+                for b in range(m):
+                    v[d, b] = v[s, b]
+                if op == 0:  # _ADD
+                    for q in range(lo + 1, hi):
+                        s = idx[q]
+                        for b in range(m):
+                            v[d, b] = v[d, b] + v[s, b]
+                else:  # _MUL
+                    for q in range(lo + 1, hi):
+                        s = idx[q]
+                        for b in range(m):
+                            v[d, b] = v[d, b] * v[s, b]
+        o0 = t_out_off[t]
+        for b in range(m):
+            e = order[i + b]
+            c = e_cols[e]
+            for o in range(t_out_off[t + 1] - o0):
+                out[e_out_row[e], cols[c + o]] = v[outputs[o0 + o], b]
+        i = j
 
 
 class _Tracer(Semiring):

@@ -11,7 +11,7 @@ seeds would. Below them, the paper's §7 claims as ``paper/REPORT.md`` decides t
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Iterable
+from typing import Iterable, Sequence
 
 import numpy as np
 import pandas as pd
@@ -50,17 +50,92 @@ def _cell(c) -> str:
     return f"not separated: {number}, {_holm(c['p_holm'])}; {seeds}"
 
 
-def _main_sections(sections: Sections) -> dict[str, pd.DataFrame]:
-    """Per scenario, the comparisons of its full PPO section with the most paired seeds."""
-    best: dict[str, tuple[int, pd.DataFrame]] = {}
+def _main_sections(sections: Sections) -> dict[str, tuple[tuple, pd.DataFrame]]:
+    """Per scenario, the key and comparisons of its full PPO section with the most paired
+    seeds."""
+    best: dict[str, tuple[int, tuple, pd.DataFrame]] = {}
     for key, comps in sections:
         name, algo, _, budget, _ = key
         if budget != "full" or algo != "ppo" or comps.empty:
             continue
         n = max(c.n for c in comps["diff"])
         if name not in best or n > best[name][0]:
-            best[name] = (n, comps)
-    return {name: comps for name, (_, comps) in sorted(best.items())}
+            best[name] = (n, key, comps)
+    return {name: (key, comps) for name, (_, key, comps) in sorted(best.items())}
+
+
+def _ordinal(k: int) -> str:
+    return f"{k}{'th' if 10 <= k % 100 <= 20 else {1: 'st', 2: 'nd', 3: 'rd'}.get(k % 10, 'th')}"
+
+
+def _and(words: list[str]) -> str:
+    return words[0] if len(words) == 1 else f"{', '.join(words[:-1])} and {words[-1]}"
+
+
+def _places(best: dict[str, int | None]) -> str:
+    """Where one method stands on each scenario (short names): its best rank within the
+    limit, or outside it, grouped: "1st on sparse and intermediate, outside the limit on
+    dense"."""
+    by_rank: dict[int | None, list[str]] = {}
+    for name, rank in best.items():
+        by_rank.setdefault(rank, []).append(name)
+    ranked = [f"{_ordinal(k)} on {_and(by_rank[k])}"
+              for k in sorted(k for k in by_rank if k is not None)]
+    if None in by_rank:
+        ranked.append(f"outside the limit on {_and(by_rank[None])}")
+    return ", ".join(ranked)
+
+
+STANDINGS = ("Per family, where `dio` (its best weight) and each of the field's baselines "
+             "stand in the constrained ranking of every scenario's page (its full PPO "
+             "section): the rank among the entries within the scenario's cost limit, by "
+             "deployment success, or outside it.")
+
+
+def standings(sections: Sections, rankings: dict, baselines: Sequence[str]) -> list[str]:
+    """One line per family: where ``dio`` and each of ``baselines`` stand in the constrained
+    rankings (``rankings``: per section key) of the family's scenarios, on the scenarios where
+    a baseline ran; the other scenarios are named as not run against them."""
+    families: dict[str, list[tuple[str, list]]] = {}
+    for name, (key, _) in _main_sections(sections).items():
+        if key in rankings:
+            scenario = registry().get(name)
+            family = scenario.family if scenario else name
+            families.setdefault(family, []).append((name, rankings[key]))
+    lines = []
+    for family, scenarios in sorted(families.items()):
+        short = {name: name.removeprefix(f"{family}-") for name, _ in scenarios}
+
+        def best(method: str, ranking: list) -> tuple[bool, int | None]:
+            ranks = [r.rank for r in ranking
+                     if r.cell["method"] == method and not r.cell.get("external")]
+            within = [k for k in ranks if k is not None]
+            return bool(ranks), min(within) if within else None
+
+        met = [(n, g) for n, g in scenarios if any(best(b, g)[0] for b in baselines)]
+        parts = []
+        for method in ("dio", *baselines):
+            ran = {short[n]: best(method, g) for n, g in (met or scenarios)}
+            ran = {n: rank for n, (present, rank) in ran.items() if present}
+            if ran:
+                parts.append(f"`{method}` {_places(ran)}")
+        # who leads where dio does not
+        leaders: dict[str | None, list[str]] = {}
+        for n, g in (met or scenarios):
+            first = next((r for r in g if r.rank == 1), None)
+            if first is None or first.cell["method"] != "dio":
+                leaders.setdefault(first and first.label, []).append(short[n])
+        parts += [f"1st on {_and(names)}: `{label}`" if label is not None
+                  else f"no entry within the limit on {_and(names)}"
+                  for label, names in leaders.items()]
+        rest = [short[n] for n, _ in scenarios if n not in dict(met)]
+        line = f"- **{family}**: " + "; ".join(parts)
+        if not met:
+            line += "; the baselines have not run on its scenarios yet"
+        elif rest:
+            line += f"; the baselines have not run on {_and(rest)} yet"
+        lines.append(line + ".")
+    return lines
 
 
 def scenario_table(comps: pd.DataFrame) -> list[str]:
@@ -106,7 +181,7 @@ def cross_table(sections: Sections, df: pd.DataFrame) -> list[str]:
     seeds) among the scenario's headline arms and `none`."""
     main = _main_sections(sections)
     cells: dict[tuple[str, str], str] = {}
-    for name, comps in main.items():
+    for name, (_, comps) in main.items():
         head = _headline(comps)
         g = df[(df["name"] == name) & (df["budget"] == "full") & (df["algo"] == "ppo")]
         success = {"none": stats.iqm(g.loc[g["method"] == "none", "deploy_success"]).point}
@@ -174,7 +249,7 @@ def page(sections: Sections, df: pd.DataFrame, header: str,
               ""]
     if profiles is not None:
         parts += [f"![Performance profiles]({profiles.name})", ""]
-    for name, comps in _main_sections(sections).items():
+    for name, (_, comps) in _main_sections(sections).items():
         n = max(c.n for c in comps["diff"])
         parts += [f"## {name}", "", f"[The page](./{name}.full.md); up to {n} paired seeds.",
                   "", *scenario_table(comps), ""]

@@ -342,30 +342,48 @@ def _arm_key(values) -> tuple:
     return tuple(None if pd.isna(v) else v for v in values)
 
 
-def constrained_markdown(df: pd.DataFrame, cells: pd.DataFrame, limit: float) -> str:
+@dataclass(frozen=True)
+class Ranked:
+    """One entry of a constrained ranking: an arm (or its policies deployed behind their
+    shield), its mean deployment cost per episode and its deployment success."""
+
+    rank: int | None  # among the entries within the limit; None: outside it
+    label: str
+    cell: pd.Series
+    cost: Estimate
+    success: Estimate
+
+
+def constrained(df: pd.DataFrame, cells: pd.DataFrame, limit: float) -> list[Ranked]:
     """The safe-RL ranking of a section: the arms whose mean deployment cost per episode is
-    within ``limit``, by deployment success (IQM), then every arm that is not."""
+    within ``limit``, by deployment success (IQM), then every arm that is not, by cost."""
     arms = {_arm_key(key): g for key, g in df.groupby(ARM, sort=False, dropna=False)}
     rows = []
     for _, c in cells.iterrows():
         g = arms[_arm_key(c[ARM])]
-        cost = stats.mean(episode_costs(g).tolist())
-        rows.append((cost.point <= limit, _arm(c), c, cost, c["deploy_success"]))
+        rows.append((_arm(c), c, stats.mean(episode_costs(g).tolist()), c["deploy_success"]))
         if "deploy_shielded_success" in g.columns and g["deploy_shielded_success"].notna().any():
             # the same policies deployed behind their shield: an entry of its own
-            cost = stats.mean(episode_costs(g, "deploy_shielded_").tolist())
-            rows.append((cost.point <= limit, f"{_arm(c)} (deployed shielded)", c, cost,
+            rows.append((f"{_arm(c)} (deployed shielded)", c,
+                         stats.mean(episode_costs(g, "deploy_shielded_").tolist()),
                          stats.iqm(g["deploy_shielded_success"].tolist())))
-    within = sorted((r for r in rows if r[0]), key=lambda r: -np.nan_to_num(r[4].point,
-                                                                             nan=-1.0))
-    outside = sorted((r for r in rows if not r[0]), key=lambda r: r[3].point)
+    within = sorted((r for r in rows if r[2].point <= limit),
+                    key=lambda r: -np.nan_to_num(r[3].point, nan=-1.0))
+    outside = sorted((r for r in rows if not r[2].point <= limit), key=lambda r: r[2].point)
+    return ([Ranked(k, *r) for k, r in enumerate(within, 1)]
+            + [Ranked(None, *r) for r in outside])
+
+
+def constrained_markdown(ranking: list[Ranked], limit: float) -> str:
+    """A :func:`constrained` ranking as a table."""
     head = ["rank", "method", "rules", "β", f"deploy cost per episode (mean) ≤ {limit:g}?",
             "deploy success"]
     lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
-    for rank, (ok, label, c, cost, success) in enumerate(within + outside, 1):
-        lines.append(f"| {rank if ok else '–'} | {label} | {c['rules'] or '–'} | "
-                     f"{c['beta']:g} | {cost.cell('{:.3f}')} {'yes' if ok else 'no'} | "
-                     f"{success.cell('{:.3f}')} |")
+    for r in ranking:
+        ok = r.rank is not None
+        lines.append(f"| {r.rank if ok else '–'} | {r.label} | {r.cell['rules'] or '–'} | "
+                     f"{r.cell['beta']:g} | {r.cost.cell('{:.3f}')} {'yes' if ok else 'no'} | "
+                     f"{r.success.cell('{:.3f}')} |")
     return "\n".join(lines)
 
 

@@ -17,8 +17,9 @@ from dio_bench.experiments.analysis import plan
 from dio_bench.experiments.estimate import Line, estimate, hours, total
 from dio_bench.export import atomic_write
 from dio_bench.report.leaderboard import (METRICS, SECTION, best_arms_markdown, cells_markdown,
-                                          comparisons_markdown, constrained_markdown,
-                                          external, extra_metrics, findings, section)
+                                          comparisons_markdown, constrained,
+                                          constrained_markdown, external, extra_metrics,
+                                          findings, section)
 from dio_bench.names import ARM, as_shipped
 from dio_bench.report import aggregate, headline, knowledge, planpage
 from dio_bench.report.stats import ALPHA, POWER, SHOWN_FROM
@@ -144,6 +145,10 @@ CONSTRAINED = ("As safe-RL benchmarks rank (Safety-Gymnasium, OmniSafe): the arm
                "Mean over seeds [95% bootstrap CI]; the limit is a point rule, not a test.")
 
 
+#: around the index's standings lines, which the project's README repeats (tests/test_docs.py)
+STANDINGS_BEGIN, STANDINGS_END = "<!-- standings -->", "<!-- /standings -->"
+
+
 def cost_limit(df: pd.DataFrame) -> float | None:
     """The declared cost limit of the (one) registered scenario of ``df``'s rows."""
     names = set(df["scenario"])
@@ -226,10 +231,12 @@ def write_page(path: Path, text: str, trials: int) -> int | None:
 
 
 def page(title: str, df: pd.DataFrame, plans: FullPlans | None = None,
-         sections: list | None = None) -> tuple[str, pd.DataFrame]:
+         sections: list | None = None, rankings: dict | None = None
+         ) -> tuple[str, pd.DataFrame]:
     """The Markdown page of one scenario and budget, and its cells as a flat table; each
-    section's ``(key, comparisons)`` is appended to ``sections`` where one is given (the plan
-    page and the index read them rather than compute them again)."""
+    section's ``(key, comparisons)`` is appended to ``sections``, and its constrained ranking
+    put in ``rankings`` under its key, where they are given (the plan page and the index read
+    them rather than compute them again)."""
     parts = [f"# {title}", "", HEADER, ""]
     parts += [_field(k, v) for k, v in provenance(df).items()]
     parts.append(_field("analysis plan", plan().cite()))
@@ -262,8 +269,11 @@ def page(title: str, df: pd.DataFrame, plans: FullPlans | None = None,
         parts += ["### Against `none` and `penalty`", "", comparisons_markdown(comps), ""]
         limit = cost_limit(g)
         if limit is not None:
+            ranking = constrained(g, cells, limit)
+            if rankings is not None:
+                rankings[key] = ranking
             parts += [f"### Constrained ranking (cost limit {limit:g} per episode)", "",
-                      CONSTRAINED, "", constrained_markdown(g, cells, limit), ""]
+                      CONSTRAINED, "", constrained_markdown(ranking, limit), ""]
         found = findings(comps)
         if found:
             parts += [f"### What the comparisons decide{' so far (interim)' if interim else ''}"
@@ -334,9 +344,10 @@ def publish(df: pd.DataFrame, out: Path, figures: bool = True) -> list[Path]:
         return [out / "README.md"]
     plans = FullPlans()
     sections: list = []
+    rankings: dict = {}
     for (name, budget), g in df.groupby(["name", "budget"], sort=True):
         stem = page_path(out, name, budget, "md").stem
-        text, flat = page(f"{name} — {budget} budget", g, plans, sections)
+        text, flat = page(f"{name} — {budget} budget", g, plans, sections, rankings)
         atomic_write(out / f"{stem}.md", text)
         atomic_write(out / f"{stem}.csv", flat.to_csv(index=False, float_format="%.6g",
                                                       lineterminator="\n"))
@@ -354,7 +365,11 @@ def publish(df: pd.DataFrame, out: Path, figures: bool = True) -> list[Path]:
                      + " ".join(f"[{p.name.split('.')[-2]}]({p.name})" for p in figs) + " |")
     if (df["budget"] == "full").any():
         index[4:4] = ["## Across scenarios", "", headline.CROSS, "",
-                      *headline.cross_table(sections, df), "", "## Every page", ""]
+                      *headline.cross_table(sections, df), "",
+                      "## Where `dio` stands against the field's baselines", "",
+                      headline.STANDINGS, "", STANDINGS_BEGIN,
+                      *headline.standings(sections, rankings, experiments.baselines()),
+                      STANDINGS_END, "", "## Every page", ""]
         index += ["", *coverage(df, plans), "", *planpage.resolution_markdown(sections)]
     atomic_write(out / "analysis-plan.md", planpage.page(sections, df, HEADER) + "\n")
     profiles = (aggregate.profiles(aggregate.runs(df), out / "aggregate.profiles.png")
