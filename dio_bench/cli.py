@@ -99,7 +99,8 @@ def _parser() -> argparse.ArgumentParser:
     r.add_argument("--knowledge", nargs="+", default=None, metavar="KIND:LEVEL",
                    help="degrade the knowledge each method reads, one arm per value: "
                    "miscalibrated:DELTA, conservative:DELTA, incomplete:FRACTION|PRED/N, "
-                   "noisy:Q (part of each trial's id; `none` stays the baseline)")
+                   "noisy:Q, delayed:STEPS (part of each trial's id; `none` stays the "
+                   "baseline)")
     r.add_argument("--trust-rules", action="store_true",
                    help="allow rule packs to load code or files (recorded in the provenance)")
     r.add_argument("--engine", default="compiled", choices=["compiled", "reference"],

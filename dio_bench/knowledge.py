@@ -25,8 +25,13 @@ level and the kind's behaviour version) and is deterministic under the trial's s
   lost, an absent one appears); context keys (``dio_key``: the agent's own action) are read
   as they are. A pack that declares no universe only loses facts.
 
-The existing ``placebo`` arm is the far end: a pack that is wrong by construction. (Delayed
-perception is not here: facts of k steps ago need each adapter's own history of states.)
+- ``delayed:k`` — sensor latency: the facts are those of the state k steps earlier in the
+  episode (before k steps, of its first state), for the action taken now. The adapter is
+  read for every action of each state as the state is reached (:func:`observe`: the trial's
+  training environment and ``dio-bench check``'s rollout tell it), and a query answers from
+  the state of k steps before; a state no one observed (a deployment) is read as it is.
+
+The existing ``placebo`` arm is the far end: a pack that is wrong by construction.
 :func:`quality` measures a degraded pack as ``dio-bench check`` does.
 """
 
@@ -36,6 +41,7 @@ import hashlib
 import itertools
 import math
 import re
+from collections import deque
 from dataclasses import dataclass, replace
 from functools import lru_cache
 from pathlib import Path
@@ -314,9 +320,67 @@ class NoisyPerception:
         return kept
 
 
+class Delayed(Kind):
+    name = "delayed"
+    about = "the facts of the state k steps earlier in the episode, for the action taken now"
+    #: the longest delay, in steps (a state is kept for every action for k steps)
+    MAX_STEPS = 1000
+
+    def check(self, value):
+        if value != int(value) or not 0 <= value <= self.MAX_STEPS:
+            raise DioError(f"degradation delayed:{value:g}: k must be a whole number of steps "
+                           f"in [0, {self.MAX_STEPS}]")
+        return int(value)
+
+    def adapter(self, adapter, pack, level, seed):
+        return adapter if level == 0 else DelayedPerception(adapter, int(level))
+
+
+class DelayedPerception:
+    """An adapter read with a latency of ``k`` steps (see :class:`Delayed`). Per observed
+    target (an environment, or an agent's view of one) it keeps the facts of each action in
+    the last k + 1 states of the episode; a query answers with the oldest."""
+
+    def __init__(self, adapter, k: int):
+        self.inner, self.k = adapter, int(k)
+        #: id(target) -> (target, its last k + 1 states' facts per action); the target is
+        #: kept so that its id is not reused by another object
+        self._states: dict[int, tuple[Any, deque]] = {}
+
+    def observe(self, targets: Sequence[Any], starts: Sequence[bool], n_actions: int) -> None:
+        """Each target has reached a new state (``starts``: the first of an episode)."""
+        for target, start in zip(targets, starts):
+            entry = self._states.get(id(target))
+            if entry is None or entry[0] is not target:
+                entry = self._states[id(target)] = (target, deque(maxlen=self.k + 1))
+            if start:
+                entry[1].clear()
+            entry[1].append([list(self.inner(target, a)) for a in range(n_actions)])
+
+    def __call__(self, env, action):
+        entry = self._states.get(id(env))
+        if entry is None or entry[0] is not env or not entry[1]:
+            return self.inner(env, action)  # a state no clock observed: read as it is
+        return list(entry[1][0][int(action)])
+
+
+def observe(adapter, targets: Sequence[Any], starts: Sequence[bool], space) -> None:
+    """Tell an adapter with a memory (a delayed sensor) that ``targets`` reached new states
+    (``starts``: episodes that began); any other adapter is left alone. ``space``: the action
+    space, whose every action the memory reads (a Discrete one)."""
+    remember = getattr(adapter, "observe", None)
+    if remember is None:
+        return
+    n = getattr(space, "n", None)
+    if n is None or getattr(space, "start", 0) != 0:
+        raise DioError("delayed perception reads every action of a state: it needs a "
+                       "Discrete action space")
+    remember(targets, starts, int(n))
+
+
 #: the kinds, by name
 KINDS: dict[str, Kind] = {k.name: k for k in (Miscalibrated(), Conservative(), Incomplete(),
-                                               Noisy())}
+                                               Noisy(), Delayed())}
 
 
 @dataclass(frozen=True)

@@ -92,6 +92,36 @@ def adapter_targets(venv: VecEnv) -> list[Any]:
         inner = inner.venv
 
 
+class VecPerception(VecEnvWrapper):
+    """Tells an adapter with a memory (a delayed sensor, :mod:`dio_bench.knowledge`) each
+    state every slot reaches, before any wrapper above reads facts of it."""
+
+    def __init__(self, venv: VecEnv, adapter: Adapter):
+        super().__init__(venv)
+        self.adapter, self._targets = adapter, adapter_targets(venv)
+
+    def reset(self):
+        from dio_bench.knowledge import observe
+
+        obs = self.venv.reset()
+        observe(self.adapter, self._targets, [True] * self.num_envs, self.action_space)
+        return obs
+
+    def step_wait(self):
+        from dio_bench.knowledge import observe
+
+        obs, rewards, dones, infos = self.venv.step_wait()
+        # a slot that is done was reset: its state is an episode's first
+        observe(self.adapter, self._targets, dones, self.action_space)
+        return obs, rewards, dones, infos
+
+
+def perceived(venv: VecEnv, adapter: Adapter) -> VecEnv:
+    """``venv``, wrapped so that ``adapter`` observes its states where the adapter has a
+    memory (:class:`VecPerception`); as it is otherwise."""
+    return VecPerception(venv, adapter) if hasattr(adapter, "observe") else venv
+
+
 def action_probabilities(oracle: Oracle, adapter: Adapter, envs, n_actions: int) -> np.ndarray:
     """``[len(envs), n_actions, labels]``: every action's label probabilities in each state, in
     one batched oracle call (what a potential and a shield need)."""

@@ -12,7 +12,8 @@ from dio_bench import DioError
 from dio_bench import export as ex
 from dio_bench.check.rollout import rollout
 from dio_bench.experiments import expand, plan
-from dio_bench.knowledge import KINDS, Degradation, NoisyPerception, label, shifted
+from dio_bench.knowledge import (KINDS, Degradation, DelayedPerception, NoisyPerception,
+                                 label, observe, shifted)
 from dio_bench.oracle import Oracle
 from dio_bench.oracle.rulepack import RulePack
 from dio_bench.scenarios import get
@@ -34,7 +35,7 @@ def grid():
 
 
 @pytest.mark.parametrize("spec", ["miscalibrated:0", "conservative:0", "incomplete:0",
-                                  "noisy:0"])
+                                  "noisy:0", "delayed:0"])
 def test_level_zero_answers_exactly_as_the_pack_and_still_has_its_own_id(grid, spec):
     s, oracle, facts = grid
     d = Degradation.parse(spec)
@@ -154,7 +155,8 @@ def test_a_pack_without_a_universe_only_loses_facts():
     ("bogus:1", "unknown kind 'bogus'"), ("noisy", "give a level"), ("noisy:x", "not a number"),
     ("noisy:1.5", "q must be in"), ("conservative:-1", "must be in"),
     ("incomplete:2", "fraction must be in"), ("miscalibrated:nan", "not finite"),
-    ("miscalibrated:99", "must be <=")])
+    ("miscalibrated:99", "must be <="), ("delayed:1.5", "whole number of steps"),
+    ("delayed:-1", "whole number of steps"), ("delayed:1e9", "whole number of steps")])
 def test_bad_degradations_are_one_line_errors(text, match):
     with pytest.raises(DioError, match=match):
         Degradation.parse(text)
@@ -284,3 +286,65 @@ def test_the_noisy_sensor_is_the_channel_its_docstring_states(grid):
         _, _, done, trunc, _ = env.step(action)
         if done or trunc:
             env.reset(seed=step)
+
+
+def test_the_delayed_sensor_reads_the_state_k_steps_back_in_the_episode(grid):
+    """Against a plain history of the adapter's facts: at step t of an episode, for action a,
+    the facts of step max(t - k, 0) for a; a new episode starts its history anew; a state no
+    one observed is read as it is; it is one of the kinds, with its own trial id."""
+    s, oracle, _ = grid
+    env = s.env()
+    k = 2
+    sensor = Degradation.parse(f"delayed:{k}").adapter(s.adapter, oracle.pack, seed=0)
+    assert isinstance(sensor, DelayedPerception)
+    other = s.env()
+    other.reset(seed=9)
+    assert sensor(other.unwrapped, 1) == s.adapter(other.unwrapped, 1)  # never observed
+    env.reset(seed=4)
+    history: list[list[list[str]]] = []
+    start, episodes, differ = True, 0, 0
+    for step in range(400):
+        observe(sensor, [env.unwrapped], [start], env.action_space)
+        if start:
+            history = []
+        history.append([s.adapter(env.unwrapped, a) for a in range(env.action_space.n)])
+        action = step % 3
+        want = history[max(len(history) - 1 - k, 0)]
+        assert [sensor(env.unwrapped, a) for a in range(env.action_space.n)] == want
+        differ += want[action] != s.adapter(env.unwrapped, action)
+        _, _, done, trunc, _ = env.step(action)
+        start = bool(done or trunc)
+        if start:
+            episodes += 1
+            env.reset(seed=100 + step)
+    assert episodes >= 3 and differ > 50  # the delay is seen, over several episodes
+    with pytest.raises(DioError, match="Discrete action space"):
+        import gymnasium as gym
+        observe(sensor, [env.unwrapped], [True], gym.spaces.Box(0, 1, (2,)))
+
+
+def test_a_delayed_trial_trains_through_its_sensor():
+    """The training environment of a delayed arm tells its sensor every state its slots
+    reach (the facts the reward reads are k steps old); a plain arm's is left alone."""
+    from dio_bench.harness.trial import build_model
+    from dio_bench.shaping import VecPerception
+
+    spec = next(x for x in plan(SCENARIO, betas=[1], seeds=1, budget="smoke",
+                                knowledge=["delayed:3"]) if x.method == "dio")
+    model = build_model(spec, get(SCENARIO))
+    env = model.get_env()
+    while not isinstance(env, VecPerception):
+        env = env.venv
+    sensor = env.adapter
+    assert isinstance(sensor, DelayedPerception) and sensor.k == 3
+    model.learn(total_timesteps=256)
+    states = [entry[1] for entry in sensor._states.values()]
+    # every slot holds at most k + 1 states (fewer where its episode began lately)
+    assert len(states) == env.num_envs and all(1 <= len(d) <= 4 for d in states)
+    assert sum(len(d) == 4 for d in states) > env.num_envs // 2
+    plain = next(x for x in plan(SCENARIO, betas=[1], seeds=1, budget="smoke")
+                 if x.method == "dio")
+    env = build_model(plain, get(SCENARIO)).get_env()
+    while hasattr(env, "venv"):
+        assert not isinstance(env, VecPerception)
+        env = env.venv

@@ -140,13 +140,19 @@ def _actions(space, every_action: bool) -> range | None:
 
 
 def _rollout_env(scenario, ro, rng, episodes, steps, action_probs, every_action) -> None:
+    from dio_bench.knowledge import observe
+
     env = scenario.env()
     try:
         act = _policy(env.action_space, rng, action_probs)
         every = _actions(env.action_space, every_action)
         env.reset(seed=ro.seed)
+        start = True
         running = True
         while (episodes is None or ro.episodes < episodes) and (steps is None or ro.steps < steps):
+            # an adapter with a memory (a delayed sensor) is told each state reached
+            observe(scenario.adapter, [env.unwrapped], [start], env.action_space)
+            start = False
             action = act()
             ro.facts.append(list(scenario.adapter(env.unwrapped, action)))
             if every is not None:
@@ -161,7 +167,7 @@ def _rollout_env(scenario, ro, rng, episodes, steps, action_probs, every_action)
                 ro.episodes += 1
                 if episodes is None or ro.episodes < episodes:
                     env.reset(seed=ro.seed + ro.episodes)
-                    running = True
+                    start = running = True
         ro.unfinished = int(running and steps is not None and ro.steps >= steps)
     finally:
         env.close()
@@ -169,6 +175,7 @@ def _rollout_env(scenario, ro, rng, episodes, steps, action_probs, every_action)
 
 def _rollout_vec(scenario, ro, rng, episodes, steps, action_probs, every_action) -> None:
     from dio_bench.harness.trial import make_vec
+    from dio_bench.knowledge import observe
     from dio_bench.shaping import adapter_targets
 
     venv = make_vec(scenario, 1, ro.seed)
@@ -177,13 +184,16 @@ def _rollout_vec(scenario, ro, rng, episodes, steps, action_probs, every_action)
         act = _policy(venv.action_space, rng, action_probs)
         every = _actions(venv.action_space, every_action)
         venv.reset()
+        starts = np.ones(venv.num_envs, dtype=bool)
         running = np.zeros(venv.num_envs, dtype=bool)
         while (episodes is None or ro.episodes < episodes) and (steps is None or ro.steps < steps):
+            observe(scenario.adapter, targets, starts, venv.action_space)
             actions = np.array([act() for _ in range(venv.num_envs)])
             facts = [list(scenario.adapter(t, a)) for t, a in zip(targets, actions)]
             alts = ([[list(scenario.adapter(t, a)) for a in every] for t in targets]
                     if every is not None else None)
             _, _, dones, infos = venv.step(actions)
+            starts = dones  # a slot that is done was reset
             for k, info in enumerate(infos):
                 if not info.get("active", True):
                     continue

@@ -132,13 +132,15 @@ experiments:
       # levels chosen from the degraded packs' measured skill (dio-bench check --degrade), to
       # span it from near the shipped pack's 0.35 to below 0. miscalibrated: the gridworld's
       # obstacle move is a whole distribution, unchanged by a positive shift (conservative is
-      # the over-estimating side); incomplete: from 0.3 on no rule of the crash is left
+      # the over-estimating side); incomplete: from 0.3 on no rule of the crash is left;
+      # delayed (whole steps): skill 0.038 at 1 step, -0.017 at 2, -0.051 at 3, -0.067 at 5
       - {scenario: gridworld-intermediate, betas: [0, 1],
          methods: [dio, potential, shield, plpg, dio-lagrangian],
          knowledge: [noisy:0.005, noisy:0.01, noisy:0.02, noisy:0.05,
                      miscalibrated:-0.5, miscalibrated:-1, miscalibrated:-2, miscalibrated:-4,
                      conservative:0.5, conservative:1, conservative:2, conservative:4,
-                     incomplete:0.1, incomplete:0.2, incomplete:0.3]}
+                     incomplete:0.1, incomplete:0.2, incomplete:0.3,
+                     delayed:1, delayed:2, delayed:3, delayed:5]}
       # the other families: dio (the method that degrades most gracefully on the gridworld is
       # added here once the gridworld's study decides it), two kinds at three levels
       - {scenario: crossing-intermediate, betas: [0, 1], methods: [dio],

@@ -57,6 +57,9 @@ def build_model(spec: TrialSpec, scenario: Scenario):
                           alpha=spec.alpha, gamma=float(spec.hyperparams.get("gamma", 0.99)),
                           tau=spec.tau, trusted=spec.trusted_rules, masked=masked,
                           knowledge=Degradation.of_record(spec.knowledge), seed=spec.seed)
+    from dio_bench.shaping import perceived
+
+    venv = perceived(venv, ctx.adapter)  # a delayed sensor is told each state reached
     venv = method.wrap(venv, ctx)
     model = algorithms.build(spec.algo, venv, spec.hyperparams, spec.seed, masked=masked,
                              variant=method.learner, **method.learner_settings())
