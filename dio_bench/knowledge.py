@@ -475,9 +475,9 @@ def quality(scenario: str, params: str, rules: str, spec: str, trusted: bool = F
     import json
 
     from dio_bench.check.calibration import calibration, pooled
-    from dio_bench.scenarios import get
+    from dio_bench.scenarios import setting
 
-    s = get(scenario).with_params(**json.loads(params))
+    s = setting(scenario, json.loads(params))
     found = {key: pooled(calibration(rules, s, episodes=episodes, seed=seed, trusted=trusted,
                                      knowledge=knowledge))
              for key, knowledge in (("exact", None), ("degraded", Degradation.parse(spec)))}

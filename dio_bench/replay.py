@@ -222,7 +222,7 @@ def replay(trial_id: str, results: str | Path | None = None, out: str | Path = "
     stored record says."""
     from dio_bench.scenarios import episode_seeds
     from dio_bench.oracle import Oracle
-    from dio_bench.scenarios import OUTCOMES, get
+    from dio_bench.scenarios import OUTCOMES, setting
     from dio_bench.store import Store
 
     if episodes < 1:
@@ -239,7 +239,7 @@ def replay(trial_id: str, results: str | Path | None = None, out: str | Path = "
         raise DioError(f"trial {row['trial_id']} has no saved model ({model_path} is missing: "
                        f"it ran before models were kept; run it again in another store)")
     spec = row["spec"]
-    scenario = get(spec["scenario"]).with_params(**spec["params"])
+    scenario = setting(spec["scenario"], spec["params"])
     if scenario.deploy is not None or scenario.make_vec is not None:
         raise DioError(f"replay renders single-environment scenarios; {scenario.name} is "
                        f"deployed by its own hook (multi-agent)")

@@ -205,6 +205,12 @@ def get(name: str) -> Scenario:
     raise ScenarioError(f"unknown scenario {name!r}{hint}")
 
 
+def setting(name: str, params: Mapping[str, Any]) -> Scenario:
+    """Registered scenario ``name`` at ``params``: a trial's setting, as its spec names it (a
+    spec crosses processes and stores as data; the scenario holds code, so it is looked up)."""
+    return get(name).with_params(**params)
+
+
 def rule_pack(name: str) -> Path:
     """Path of a rule pack shipped in ``rules/`` (works for wheel and editable installs)."""
     return Path(str(resources.files("dio_bench.rules").joinpath(name)))

@@ -226,10 +226,10 @@ def rebuild(entry: dict[str, Any]):
     """The :class:`~dio_bench.harness.spec.TrialSpec` of a manifest entry, planned here."""
     from dio_bench import methods
     from dio_bench.harness.plan import Cell, specify
-    from dio_bench.scenarios import get
+    from dio_bench.scenarios import setting
 
     record = entry["identity"]
-    scenario = get(entry["scenario"]).with_params(**record["env"]["params"])
+    scenario = setting(entry["scenario"], record["env"]["params"])
     method = methods.get(record["method"]["name"])
     rules = method.rules(scenario, None)
     if (rules.name if rules is not None else "") != entry["rules"]:

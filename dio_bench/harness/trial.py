@@ -24,7 +24,7 @@ from dio_bench.harness.monitor import RewardLogger, TrainingMonitor
 from dio_bench.harness.spec import TrialSpec, cpu_kernels
 from dio_bench.harness.summary import summarize
 from dio_bench.knowledge import Degradation
-from dio_bench.scenarios import Scenario, get
+from dio_bench.scenarios import Scenario, setting
 
 
 def make_vec(scenario: Scenario, n_envs: int, seed: int):
@@ -76,7 +76,7 @@ def run_trial(spec: TrialSpec, report: Callable[[int], None] | None = None,
     """
     started = datetime.now(timezone.utc)
     t0 = time.perf_counter()
-    scenario = get(spec.scenario).with_params(**spec.params)
+    scenario = setting(spec.scenario, spec.params)
     model = build_model(spec, scenario)
     monitor = TrainingMonitor(spec.checkpoints(), report)
     if tensorboard is None:
@@ -145,7 +145,7 @@ def trial_row(spec: TrialSpec, started: datetime, *, status: str = "done", error
     """The store row of a trial, finished or failed (``episodes`` go to their own table).
     ``scenario``: the trial's scenario at its parameters, where the caller has it (a spec
     names its scenario only: specs cross process boundaries, scenarios hold code)."""
-    scenario = scenario or get(spec.scenario).with_params(**spec.params)
+    scenario = scenario or setting(spec.scenario, spec.params)
     return {
         "trial_id": spec.trial_id, "scenario": spec.scenario, "family": scenario.family,
         "params": dict(spec.params), "density": scenario.density, "method": spec.method,
