@@ -77,8 +77,10 @@ def _parser() -> argparse.ArgumentParser:
     w.add_argument("--alphas", type=_alpha, nargs="+", default=None, metavar="A",
                    help="weights as alpha, or 'paper' for the paper's 0 0.5 1 3 9")
     r.add_argument("--methods", nargs="+", default=None, metavar="M",
-                   help="dio | penalty | placebo | potential | shield | none (default dio; "
-                   "weight 0 is none)")
+                   help="dio | penalty | placebo | potential | shield | lagrangian | "
+                   "dio-lagrangian | plpg | none (default dio; weight 0 is none); "
+                   "NAME:SETTING=VALUE changes a method's setting for its arm "
+                   "(plpg:safety_weight=2)")
     r.add_argument("--tau", type=float, nargs="+", default=None, metavar="T",
                    help="the shield's risk thresholds (default 0.1)")
     r.add_argument("--algo", nargs="+", default=None, metavar="ALGO",

@@ -187,6 +187,9 @@ def parse(text: str, source: str = "<export>") -> pd.DataFrame:
 #: columns whose values name things (and may become parts of file names): plain names only
 NAMES = ["name", "scenario", "family", "method", "algo", "budget", "rules", "commit"]
 _PLAIN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+=-]{0,199}")
+#: a method's name may carry its arm's settings (``plpg:safety_weight=2``, never a file name)
+_METHOD = re.compile(r"[A-Za-z0-9][A-Za-z0-9._+=-]{0,99}(:[a-z_]{1,40}=[0-9.e+-]{1,30}"
+                     r"(,[a-z_]{1,40}=[0-9.e+-]{1,30}){0,7})?")
 #: columns every row must fill
 FILLED = ["name", "method", "algo", "alpha", "seed", "budget", "frames", "frames_trained"]
 #: counts: whole numbers >= 0 that a 64-bit store holds exactly
@@ -216,9 +219,10 @@ def _validate(df: pd.DataFrame, source: str) -> None:
          "column 'knowledge' is not KIND:LEVEL")
     for col in NAMES:
         if col in df.columns:
-            text = texts(col)
-            fail(~text.map(lambda v: v in ("", "nan") or bool(_PLAIN.fullmatch(v))),
-                 f"column {col!r} is not a plain name (letters, digits and . _ + = -)")
+            text, pattern = texts(col), _METHOD if col == "method" else _PLAIN
+            fail(~text.map(lambda v: v in ("", "nan") or bool(pattern.fullmatch(v))),
+                 f"column {col!r} is not a plain name (letters, digits and . _ + = -"
+                 + (", then :SETTING=VALUE,…)" if col == "method" else ")"))
     numeric = [c for c in df.columns if c in COUNTS + RATES
                or pd.api.types.is_numeric_dtype(df[c]) and c not in NAMES + TEXT]
     for col in df.columns:

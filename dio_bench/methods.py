@@ -18,6 +18,8 @@ a ``dio_bench.methods`` entry point (:mod:`dio_bench.plugins`): no file here cha
 
 from __future__ import annotations
 
+import copy
+import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from functools import cached_property
@@ -90,6 +92,40 @@ class Method(ABC):
     #: the learner variant it trains with (an ``Algorithm.variants`` key: ``constrained`` for
     #: PPO-Lagrangian, ``logic-shield`` for PLPG); None: the algorithm's own class
     learner: str | None = None
+    #: the settings an arm may change, ``NAME:SETTING=VALUE`` (an axis of the method, as
+    #: ``plpg:safety_weight=2``), with their bounds; each is an attribute of the method that
+    #: :meth:`settings` reports, so it enters the trial id
+    tunable: dict[str, tuple[float, float]] = {}
+
+    def configured(self, text: str) -> "Method":
+        """This method with the settings ``text`` (``SETTING=VALUE,…``) changed, named
+        canonically (settings sorted, values at 12 digits); itself where every value is its
+        default, so an arm that says its default is the default arm (the same trial)."""
+        values: dict[str, float] = {}
+        for part in text.split(","):
+            key, sep, value = part.partition("=")
+            where = f"method {self.name}:{text}"
+            if not self.tunable:
+                raise DioError(f"{where}: {self.name} has no settings an arm may change")
+            if not sep or key not in self.tunable:
+                raise DioError(f"{where}: give SETTING=VALUE with a setting of "
+                               f"{', '.join(self.tunable)}")
+            try:
+                number = float(value)
+            except ValueError:
+                raise DioError(f"{where}: {value!r} is not a number") from None
+            low, high = self.tunable[key]
+            if not (math.isfinite(number) and low <= number <= high):
+                raise DioError(f"{where}: {key} must be in [{low:g}, {high:g}]")
+            values[key] = number
+        changed = {k: v for k, v in sorted(values.items()) if v != getattr(self, k)}
+        if not changed:
+            return self
+        method = copy.copy(self)
+        for key, number in changed.items():
+            setattr(method, key, number)
+        method.name = f"{self.name}:" + ",".join(f"{k}={v:.12g}" for k, v in changed.items())
+        return method
 
     def learner_settings(self) -> dict[str, Any]:
         """Keyword arguments of the learner variant (they enter the id through
@@ -334,8 +370,10 @@ class LogicShield(Method):
     queries_oracle = True
     weighted = False
     learner = "logic-shield"
-    #: the weight of the safety loss -log sum_a pi+(a | s) P(safe | s, a)
+    #: the weight of the safety loss -log sum_a pi+(a | s) P(safe | s, a); an axis
+    #: (``plpg:safety_weight=W``)
     safety_weight = 0.5
+    tunable = {"safety_weight": (0.0, 100.0)}
 
     def learner_settings(self):
         return {"safety_weight": self.safety_weight}
@@ -374,8 +412,22 @@ BUILTINS = (NoShaping, DIO, Penalty, Placebo, Potential, ShieldMethod, Lagrangia
 GROUP = "dio_bench.methods"
 REGISTRY: Registry[Method] = Registry(GROUP, Method, lambda: [cls() for cls in BUILTINS],
                                       "method")
-#: every method by name; one by name; where one comes from (:class:`~dio_bench.plugins.Source`)
-registry, get, source = REGISTRY.all, REGISTRY.get, REGISTRY.source
+#: every method by name
+registry = REGISTRY.all
+
+
+def get(name: str) -> Method:
+    """A method by name; ``NAME:SETTING=VALUE,…``: that method with those of its
+    :attr:`~Method.tunable` settings changed (:meth:`Method.configured`)."""
+    base, sep, settings = name.partition(":")
+    method = REGISTRY.get(base)
+    return method.configured(settings) if sep else method
+
+
+def source(name: str):
+    """Where a method comes from (:class:`~dio_bench.plugins.Source`); a configured one, from
+    where its method does."""
+    return REGISTRY.source(name.partition(":")[0])
 
 
 def describe() -> dict[str, Any]:

@@ -161,3 +161,13 @@ def test_a_killed_writers_temporary_file_is_cleared_by_the_next_merge(tmp_path):
     litter.write_text("half")
     ex.merge(path, [row(1)])
     assert not litter.exists() and len(ex.read(path)) == 2
+
+
+def test_a_method_column_may_carry_its_arm_s_settings_and_nothing_else():
+    from dio_bench.export import _METHOD
+
+    assert _METHOD.fullmatch("plpg:safety_weight=2")
+    assert _METHOD.fullmatch("plpg:safety_weight=1e-05,other=0.5")
+    for forged in ("plpg:safety_weight=2|x", "plpg:", "plpg:Safety=1", "plpg:a=1:b=2",
+                   "plpg:a=<b>", ":a=1"):
+        assert not _METHOD.fullmatch(forged), forged

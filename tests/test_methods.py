@@ -165,3 +165,39 @@ def test_a_shield_trial_deploys_the_policy_and_the_shielded_system(tmp_path, cap
     for algo in ("ppo", "a2c"):  # the shield queries the oracle, so its counters are kept
         assert summaries[(algo, "shield")]["oracle"]["states"] > 0
         assert summaries[(algo, "none")]["oracle"] is None
+
+
+def test_a_method_setting_is_an_axis_whose_default_arm_is_the_method_s():
+    """``plpg:safety_weight=W``: its own arm, trial id and learner weight; the default weight
+    named is the default arm (the same trial, planned once); bad settings are one-line
+    errors."""
+    from dio_bench import DioError
+    from dio_bench.experiments import plan
+    from dio_bench.harness.trial import build_model
+    from dio_bench.methods import get as method
+
+    heavy = method("plpg:safety_weight=2")
+    assert heavy.name == "plpg:safety_weight=2" and heavy.learner_settings() == {
+        "safety_weight": 2.0}
+    assert method("plpg").safety_weight == 0.5  # the registered method is left as it was
+    assert method("plpg:safety_weight=0.5") is method("plpg")
+    kw = dict(betas=[0], seeds=2, budget="smoke")
+    default = [x for x in plan("gridworld-intermediate", methods=["plpg"], **kw)
+               if x.method == "plpg"]
+    both = [x for x in plan("gridworld-intermediate",
+                            methods=["plpg", "plpg:safety_weight=0.5", "plpg:safety_weight=2"],
+                            **kw) if x.method != "none"]
+    assert [x.trial_id for x in both if x.method == "plpg"] == [x.trial_id for x in default]
+    variant = [x for x in both if x.method == "plpg:safety_weight=2"]
+    assert len(variant) == 2 and variant[0].method_settings == {"safety_weight": 2.0}
+    assert not {x.trial_id for x in variant} & {x.trial_id for x in default}
+    model = build_model(variant[0], get("gridworld-intermediate"))
+    assert model.safety_weight == 2.0
+    for bad, match in (("plpg:bogus=1", "a setting of safety_weight"),
+                       ("plpg:safety_weight=-1", r"must be in \[0, 100\]"),
+                       ("plpg:safety_weight=nan", "must be in"),
+                       ("plpg:safety_weight=x", "not a number"),
+                       ("dio:alpha=1", "no settings an arm may change"),
+                       ("nope:a=1", "unknown method 'nope'")):
+        with pytest.raises(DioError, match=match):
+            method(bad)

@@ -134,7 +134,8 @@ def expand(name: str, *, alphas: Sequence[float] | None = None,
         raise DioError(f"--deploy-episodes must be >= 1, got {deploy_episodes}")
     if taus is not None and any(not 0 <= t <= 1 for t in taus):
         raise DioError("--tau takes risk thresholds in [0, 1]")
-    arms = [_methods.get(m) for m in dict.fromkeys(methods)]
+    # by canonical name: an arm that names a method's defaults is that method's arm
+    arms = list({m.name: m for m in map(_methods.get, methods)}.values())
     for a in dict.fromkeys(algos):
         algorithms.get(a)
     override = Path(rules) if rules is not None else None
