@@ -237,6 +237,7 @@ def _interpret(t_nodes, t_first, t_node_off, node_op, node_lo, node_hi, idx, t_o
     right, as one state alone would (IEEE division: 0/0 is nan), so an answer does not depend
     on the batch."""
     v = np.empty((max_nodes, _LANES))
+    acc = np.empty(_LANES)
     n_entries = order.shape[0]
     i = 0
     while i < n_entries:
@@ -268,19 +269,21 @@ def _interpret(t_nodes, t_first, t_node_off, node_op, node_lo, node_hi, idx, t_o
             elif op == 3:  # _COMP
                 for b in range(m):
                     v[d, b] = 1.0 - v[s, b]
-            else:
+            else:  # accumulated in acc, which aliases no node
                 for b in range(m):
-                    v[d, b] = v[s, b]
+                    acc[b] = v[s, b]
                 if op == 0:  # _ADD
                     for q in range(lo + 1, hi):
                         s = idx[q]
                         for b in range(m):
-                            v[d, b] = v[d, b] + v[s, b]
+                            acc[b] = acc[b] + v[s, b]
                 else:  # _MUL
                     for q in range(lo + 1, hi):
                         s = idx[q]
                         for b in range(m):
-                            v[d, b] = v[d, b] * v[s, b]
+                            acc[b] = acc[b] * v[s, b]
+                for b in range(m):
+                    v[d, b] = acc[b]
         o0 = t_out_off[t]
         for b in range(m):
             e = order[i + b]
