@@ -300,9 +300,10 @@ def test_the_standings_place_dio_and_each_baseline_per_family():
     from dio_bench.report.leaderboard import Ranked
     from dio_bench.report.stats import Estimate
 
-    def entry(rank, method, label=None):
+    def entry(rank, method, label=None, seeds=10):
         one = Estimate(0.0, 0.0, 0.0, 1)
-        return Ranked(rank, label or method, pd.Series({"method": method}), one, one)
+        return Ranked(rank, label or method, pd.Series({"method": method, "seeds": seeds}),
+                      one, one)
 
     def key(name):
         return (name, "ppo", "{}", "full", 1000)
@@ -310,7 +311,7 @@ def test_the_standings_place_dio_and_each_baseline_per_family():
     comps = pd.DataFrame({"diff": [Estimate(0.0, 0.0, 0.0, 5)]})
     rankings = {
         # dio leads; the Lagrangian is within the limit, the logic shield is not
-        key("highway-sparse"): [entry(1, "dio"), entry(2, "dio"), entry(3, "lagrangian"),
+        key("highway-sparse"): [entry(1, "dio"), entry(2, "dio"), entry(3, "lagrangian", seeds=4),
                                 entry(None, "plpg"), entry(None, "none")],
         # the shield leads, dio is outside the limit
         key("highway-intermediate"): [entry(1, "shield", "shield τ=0.1"),
@@ -323,7 +324,8 @@ def test_the_standings_place_dio_and_each_baseline_per_family():
     assert lines == [
         "- **highway**: `dio` 1st on sparse, outside the limit on intermediate; `lagrangian` "
         "3rd on sparse, outside the limit on intermediate; `plpg` outside the limit on sparse; "
-        "1st on intermediate: `shield τ=0.1`; the baselines have not run on dense yet."]
+        "1st on intermediate: `shield τ=0.1`; interim: `lagrangian` on sparse (4 of 10 seeds); "
+        "the baselines have not run on dense yet."]
     # a family whose scenarios no baseline reached says so
     only = {key("highway-dense"): rankings[key("highway-dense")]}
     assert headline.standings([(key("highway-dense"), comps)], only, ["plpg"]) == [

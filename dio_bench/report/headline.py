@@ -113,12 +113,20 @@ def standings(sections: Sections, rankings: dict, baselines: Sequence[str]) -> l
             return bool(ranks), min(within) if within else None
 
         met = [(n, g) for n, g in scenarios if any(best(b, g)[0] for b in baselines)]
-        parts = []
+        parts, interim = [], []
         for method in ("dio", *baselines):
             ran = {short[n]: best(method, g) for n, g in (met or scenarios)}
             ran = {n: rank for n, (present, rank) in ran.items() if present}
             if ran:
                 parts.append(f"`{method}` {_places(ran)}")
+            # fewer seeds than the full leaderboard plans: an interim look, said so
+            for n, g in (met or scenarios):
+                scenario = registry().get(n)
+                planned = experiments.budgets(scenario)["full"].seeds if scenario else None
+                seeds = [int(r.cell["seeds"]) for r in g
+                         if r.cell["method"] == method and "seeds" in r.cell]
+                if planned and seeds and max(seeds) < planned:
+                    interim.append(f"`{method}` on {short[n]} ({max(seeds)} of {planned} seeds)")
         # who leads where dio does not
         leaders: dict[str | None, list[str]] = {}
         for n, g in (met or scenarios):
@@ -128,6 +136,8 @@ def standings(sections: Sections, rankings: dict, baselines: Sequence[str]) -> l
         parts += [f"1st on {_and(names)}: `{label}`" if label is not None
                   else f"no entry within the limit on {_and(names)}"
                   for label, names in leaders.items()]
+        if interim:
+            parts.append("interim: " + ", ".join(interim))
         rest = [short[n] for n, _ in scenarios if n not in dict(met)]
         line = f"- **{family}**: " + "; ".join(parts)
         if not met:
