@@ -368,14 +368,16 @@ def observe(adapter, targets: Sequence[Any], starts: Sequence[bool], space) -> N
     """Tell an adapter with a memory (a delayed sensor) that ``targets`` reached new states
     (``starts``: episodes that began); any other adapter is left alone. ``space``: the action
     space, whose every action the memory reads (a Discrete one)."""
+    from dio_bench.check.rollout import discrete_actions
+
     remember = getattr(adapter, "observe", None)
     if remember is None:
         return
-    n = getattr(space, "n", None)
-    if n is None or getattr(space, "start", 0) != 0:
+    n = discrete_actions(space)
+    if n is None:
         raise DioError("delayed perception reads every action of a state: it needs a "
                        "Discrete action space")
-    remember(targets, starts, int(n))
+    remember(targets, starts, n)
 
 
 #: the kinds, by name

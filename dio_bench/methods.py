@@ -101,12 +101,12 @@ class Method(ABC):
         """This method with the settings ``text`` (``SETTING=VALUE,…``) changed, named
         canonically (settings sorted, values at 12 digits); itself where every value is its
         default, so an arm that says its default is the default arm (the same trial)."""
+        where = f"method {self.name}:{text}"
+        if not self.tunable:
+            raise DioError(f"{where}: {self.name} has no settings an arm may change")
         values: dict[str, float] = {}
         for part in text.split(","):
             key, sep, value = part.partition("=")
-            where = f"method {self.name}:{text}"
-            if not self.tunable:
-                raise DioError(f"{where}: {self.name} has no settings an arm may change")
             if not sep or key not in self.tunable:
                 raise DioError(f"{where}: give SETTING=VALUE with a setting of "
                                f"{', '.join(self.tunable)}")

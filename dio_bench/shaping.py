@@ -17,6 +17,7 @@ import numpy as np
 from stable_baselines3.common.vec_env import DummyVecEnv, VecEnv, VecEnvWrapper
 
 from dio_bench.errors import DioError
+from dio_bench.knowledge import observe
 from dio_bench.oracle import Oracle
 
 Adapter = Callable[[gym.Env, Any], list[str]]
@@ -101,15 +102,11 @@ class VecPerception(VecEnvWrapper):
         self.adapter, self._targets = adapter, adapter_targets(venv)
 
     def reset(self):
-        from dio_bench.knowledge import observe
-
         obs = self.venv.reset()
         observe(self.adapter, self._targets, [True] * self.num_envs, self.action_space)
         return obs
 
     def step_wait(self):
-        from dio_bench.knowledge import observe
-
         obs, rewards, dones, infos = self.venv.step_wait()
         # a slot that is done was reset: its state is an episode's first
         observe(self.adapter, self._targets, dones, self.action_space)

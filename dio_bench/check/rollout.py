@@ -53,7 +53,7 @@ class Rollout:
 def _policy(space, rng: np.random.Generator, action_probs: Sequence[float] | None):
     """A seeded random policy: uniform over a Discrete space (or ``action_probs``), else the
     space's own (seeded) sampler."""
-    n = _discrete(space)
+    n = discrete_actions(space)
     if n is not None:
         if action_probs is not None:
             if len(action_probs) != n:
@@ -126,7 +126,7 @@ def rollout(scenario: Scenario, oracle=None, *, episodes: int | None = None,
     return ro
 
 
-def _discrete(space) -> int | None:
+def discrete_actions(space) -> int | None:
     """The number of actions of a Discrete space starting at 0 (None for any other space)."""
     n = getattr(space, "n", None)
     return int(n) if n is not None and getattr(space, "start", 0) == 0 else None
@@ -135,7 +135,7 @@ def _discrete(space) -> int | None:
 def _actions(space, every_action: bool) -> range | None:
     """The actions to read facts for in every state (None: only the one taken; an action
     space that is not Discrete has no "every action")."""
-    n = _discrete(space)
+    n = discrete_actions(space)
     return range(n) if every_action and n is not None else None
 
 

@@ -202,7 +202,8 @@ class Library:
                 cat([c.const_val for _, c in self._slots], np.float64),
                 cat([c.pos_col for _, c in self._slots], np.int64),
                 cat([c.neg_col for _, c in self._slots], np.int64),
-                max([c.n_nodes for c in templates], default=1))
+                max([c.n_nodes for c in templates], default=1),
+                np.array(self._cols, dtype=np.int64))
 
     def evaluate(self, weights: np.ndarray, slots, rows, out_rows, col_offsets, out: np.ndarray
                  ) -> None:
@@ -216,8 +217,7 @@ class Library:
         slots = i64(slots)
         # the interpreter takes the entries of one circuit structure side by side
         order = np.argsort(self._slot_template[slots], kind="stable")
-        _interpret(*self._arrays, np.array(self._cols, dtype=np.int64),
-                   np.ascontiguousarray(weights, dtype=np.float64), slots, i64(rows),
+        _interpret(*self._arrays, np.ascontiguousarray(weights, dtype=np.float64), slots, i64(rows),
                    i64(out_rows), i64(col_offsets), order, out)
 
 
@@ -981,7 +981,8 @@ class DiskCache:
         path = self._path(pack, atoms, fixed, variant).with_suffix(".limit.json")
         try:
             seen = json.loads(path.read_text())
-            if limits.seconds <= float(seen["seconds"]) and limits.memory_mb <= int(seen["memory_mb"]):
+            if (limits.seconds <= float(seen["seconds"])
+                    and limits.memory_mb <= int(seen["memory_mb"])):
                 return f"{seen['cause']} limit ({seen['seconds']:g} s, {seen['memory_mb']} MB)"
         except (OSError, ValueError, KeyError, TypeError):
             pass

@@ -64,6 +64,13 @@ def _main_sections(sections: Sections) -> dict[str, tuple[tuple, pd.DataFrame]]:
     return {name: (key, comps) for name, (_, key, comps) in sorted(best.items())}
 
 
+def _planned_seeds(name: str) -> int | None:
+    """The seeds per arm of registered scenario ``name``'s full leaderboard (None: not one):
+    an arm with fewer is an interim look."""
+    scenario = registry().get(name)
+    return experiments.budgets(scenario)["full"].seeds if scenario else None
+
+
 def _ordinal(k: int) -> str:
     return f"{k}{'th' if 10 <= k % 100 <= 20 else {1: 'st', 2: 'nd', 3: 'rd'}.get(k % 10, 'th')}"
 
@@ -113,23 +120,22 @@ def standings(sections: Sections, rankings: dict, baselines: Sequence[str]) -> l
             return bool(ranks), min(within) if within else None
 
         met = [(n, g) for n, g in scenarios if any(best(b, g)[0] for b in baselines)]
+        shown = met or scenarios
         parts, interim = [], []
         for method in ("dio", *baselines):
-            ran = {short[n]: best(method, g) for n, g in (met or scenarios)}
+            ran = {short[n]: best(method, g) for n, g in shown}
             ran = {n: rank for n, (present, rank) in ran.items() if present}
             if ran:
                 parts.append(f"`{method}` {_places(ran)}")
-            # fewer seeds than the full leaderboard plans: an interim look, said so
-            for n, g in (met or scenarios):
-                scenario = registry().get(n)
-                planned = experiments.budgets(scenario)["full"].seeds if scenario else None
+            for n, g in shown:
+                planned = _planned_seeds(n)
                 seeds = [int(r.cell["seeds"]) for r in g
                          if r.cell["method"] == method and "seeds" in r.cell]
                 if planned and seeds and max(seeds) < planned:
                     interim.append(f"`{method}` on {short[n]} ({max(seeds)} of {planned} seeds)")
         # who leads where dio does not
         leaders: dict[str | None, list[str]] = {}
-        for n, g in (met or scenarios):
+        for n, g in shown:
             first = next((r for r in g if r.rank == 1), None)
             if first is None or first.cell["method"] != "dio":
                 leaders.setdefault(first and first.label, []).append(short[n])
@@ -196,7 +202,6 @@ def cross_table(sections: Sections, df: pd.DataFrame) -> list[str]:
         g = df[(df["name"] == name) & (df["budget"] == "full") & (df["algo"] == "ppo")]
         success = {"none": stats.iqm(g.loc[g["method"] == "none", "deploy_success"]).point}
         shifts: dict[str, str] = {}
-        scen = registry().get(name)
         own = own_packs(name)
         for (arm, rules, beta), h in head.groupby([_labels(head), "rules", "beta"], sort=True):
             # another pack than the scenario's own (or its placebo) is an arm of its own row
@@ -208,8 +213,7 @@ def cross_table(sections: Sections, df: pd.DataFrame) -> list[str]:
             shifts[arm] = " / ".join(
                 estimate(by[m]).cell(difference_fmt(m)) + _mark(by[m]) if m in by
                 else "–" for m in ("train_failure", "deploy_success"))
-            # fewer seeds than the full leaderboard plans: an interim look, said so
-            planned = experiments.budgets(scen)["full"].seeds if scen else None
+            planned = _planned_seeds(name)
             if planned and len(rows) < planned:
                 shifts[arm] += f" (interim: {len(rows)} of {planned} seeds)"
         order = sorted(success, key=lambda a: -np.nan_to_num(success[a], nan=-1.0))
