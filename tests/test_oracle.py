@@ -16,7 +16,7 @@ from problog.program import PrologString
 
 from dio_bench import Oracle, RulePackError
 from dio_bench.oracle import CompileLimitWarning, Limits
-from dio_bench.oracle.compiled import CompiledEngine, parse_fact
+from dio_bench.oracle.compiled import _SOP, CompiledEngine, compile_circuit, parse_fact
 from dio_bench.oracle.rulepack import RulePack
 
 # The paper's gridworld norm in miniature: each obstacle moves on its own (an AD per obstacle).
@@ -122,6 +122,63 @@ def test_circuit_cache_is_bounded():
     s = engine.stats()
     assert s["cached_circuits"] == 2 and s["evictions"] == 2 and s["compilations"] == 4
     assert s["deferred"] == 4 and s["fallbacks"] == 4
+
+
+def test_a_renewed_library_keeps_every_batch_exact():
+    """The interpreter's library of circuits is renewed when it holds too many slots; a batch
+    whose keys need more slots than that still names one library (and key plans of an earlier
+    library are not reused)."""
+    pack = RulePack.from_string(THREATS + "dio_key(wind/1).\ncrash :- wind(gale).\n")
+    engine = CompiledEngine(pack, max_memo=0, disk_cache=False)
+    engine.max_slots = 2
+    reference = Oracle(pack, engine="reference")
+    batch = [[f"wind(w{k % 5}).", f"obstacle({1 + k % 3})."] for k in range(12)]
+    for _ in range(3):
+        assert np.array_equal(engine.query_batch(batch), reference.query_batch(batch))
+    assert engine._generation == 2
+
+
+def _node_by_node(circuit, weights: np.ndarray) -> np.ndarray:
+    """A circuit evaluated as its levels say, node by node, each n-ary operation left to right:
+    what the interpreter's fused schedule must reproduce bit for bit."""
+    from dio_bench.oracle.compiled import _ADD, _COMP, _DIV, _MUL
+    out = np.empty((len(weights), len(circuit.outputs)))
+    for r, w in enumerate(weights):
+        v = list(circuit.const_val) + [w[c] for c in circuit.pos_col] + [
+            1.0 - w[c] for c in circuit.neg_col]
+        for k, op in enumerate(circuit.level_op):
+            first = int(circuit.bounds[k])
+            for j in range(first, int(circuit.bounds[k + 1])):
+                lo = int(circuit.ib[k] + circuit.starts[j - circuit._leaf_ranges[2]])
+                hi = (int(circuit.ib[k] + circuit.starts[j + 1 - circuit._leaf_ranges[2]])
+                      if j + 1 < int(circuit.bounds[k + 1]) else int(circuit.ib[k + 1]))
+                a = [v[x] for x in circuit.idx[lo:hi]]
+                if op == _DIV:
+                    value = a[0] / a[1] if a[1] != 0 else np.float64(a[0]) / np.float64(a[1])
+                elif op == _COMP:
+                    value = 1.0 - a[0]
+                else:
+                    value = a[0]
+                    for x in a[1:]:
+                        value = value + x if op == _ADD else value * x
+                assert len(v) == j
+                v.append(value)
+        out[r] = [v[o] for o in circuit.outputs]
+    return out
+
+
+def test_fused_sums_of_products_keep_every_rounding():
+    """The interpreter computes a product used by one sum inside that sum: the answers are the
+    same bits as the circuit evaluated node by node, with probabilistic and 0/1 weights."""
+    pack = RulePack.from_string(THREATS + "dio_label(jam, -1).\n"
+                                "jam :- move(O, D), move(O2, D), O < O2.\n")
+    atoms = sorted(pack.inputs)
+    circuit = compile_circuit(pack, atoms, coins=True)
+    assert (circuit._schedule[0] == _SOP).any()
+    rng = np.random.default_rng(0)
+    weights = np.vstack([rng.random((40, len(atoms))),
+                         (rng.random((40, len(atoms))) < 0.5).astype(float)])
+    assert np.array_equal(circuit.evaluate(weights), _node_by_node(circuit, weights))
 
 
 def test_disk_cache_round_trip(tmp_path):

@@ -20,7 +20,10 @@ states need, whatever their number: a batch whose states have many keys costs wh
 cost, not a numpy call per circuit level. The states of one circuit structure are computed
 side by side (each node's operation one vectorised loop over up to 32 states); each state's
 sums and products still accumulate left to right, so an answer does not depend on which other
-states share its batch.
+states share its batch. A product that only one sum uses is computed inside that sum (a sum of
+products, most of an SDD's circuit), with the same roundings in the same order: the answers
+are the same bits as the circuit's node by node. A key met again reuses the circuits it was
+answered from (its *plan*), without looking them up.
 
 Every compilation runs in a bounded worker process (:mod:`dio_bench.oracle.bounded`: a time
 and a memory limit, in any thread). Past a limit the engine falls back, exactly, first to one
@@ -65,6 +68,7 @@ from dio_bench.oracle.rewrite import coins_program
 from dio_bench.oracle.rulepack import RulePack
 
 _ADD, _MUL, _DIV, _COMP = 0, 1, 2, 3  # circuit operations; _COMP is 1 - a
+_SOP = 4  # the interpreter's sum of products (:func:`_fuse`)
 _NOT_PLAIN = ("", 0.0, -3)  # memoised "not a plain ground fact"
 #: what :meth:`CompiledEngine._circuit` returns for a circuit not worth compiling yet
 DEFERRED = object()
@@ -107,16 +111,18 @@ class Circuit:
         # per inner node (in node order, which is topological): its operation and the range
         # of its operands in idx
         n_inner = int(self.bounds[-1]) - first if len(self.level_op) else 0
-        self._node_op = np.empty(n_inner, dtype=np.int64)
-        self._node_lo = np.empty(n_inner, dtype=np.int64)
-        self._node_hi = np.empty(n_inner, dtype=np.int64)
+        node_op = np.empty(n_inner, dtype=np.int64)
+        node_lo = np.empty(n_inner, dtype=np.int64)
+        node_hi = np.empty(n_inner, dtype=np.int64)
         for k, op in enumerate(self.level_op):
             lo, hi = int(self.bounds[k]) - first, int(self.bounds[k + 1]) - first
-            self._node_op[lo:hi] = op
-            self._node_lo[lo:hi] = self.ib[k] + self.starts[lo:hi]
-            self._node_hi[lo:hi - 1] = self._node_lo[lo + 1:hi]
+            node_op[lo:hi] = op
+            node_lo[lo:hi] = self.ib[k] + self.starts[lo:hi]
+            node_hi[lo:hi - 1] = node_lo[lo + 1:hi]
             if hi > lo:
-                self._node_hi[hi - 1] = self.ib[k + 1]
+                node_hi[hi - 1] = self.ib[k + 1]
+        self._schedule = _fuse(first, node_op, node_lo, node_hi, self.idx, self.outputs,
+                               self.n_nodes)
         self.structure = hashlib.sha1(b"".join(
             np.ascontiguousarray(a, dtype=np.int64).tobytes() for a in (
                 [self.n_nodes, len(self.const_val), len(self.pos_col), len(self.neg_col)],
@@ -130,6 +136,48 @@ class Circuit:
         out = np.empty((n, len(self.outputs)))
         library.evaluate(weights.reshape(n, -1), [slot] * n, range(n), range(n), None, out)
         return out
+
+
+def _fuse(first: int, node_op: np.ndarray, node_lo: np.ndarray, node_hi: np.ndarray,
+          idx: np.ndarray, outputs: np.ndarray, n_nodes: int) -> tuple[np.ndarray, ...]:
+    """The interpreter's schedule of a circuit: per node computed, its operation, operand
+    range and destination node, and the operands. A binary product used only by one sum is
+    computed inside that sum (a *sum of products*, :data:`_SOP`: operands in pairs, the
+    second -1 for a plain term), with the same roundings in the same order: an SDD's
+    circuit is mostly such sums, and each fused product saves a node's pass over the states."""
+    arity = node_hi - node_lo
+    owner = np.repeat(np.arange(len(node_op)), arity)  # per operand position: its node
+    operand = idx[:node_hi[-1]] if len(node_op) else idx[:0]  # (node order: contiguous)
+    uses = np.bincount(operand, minlength=n_nodes)
+    uses[outputs] += 1  # an output is computed as a node of its own
+    inner = operand - first
+    fusable = np.zeros(len(operand), dtype=bool)
+    candidate = inner >= 0
+    fusable[candidate] = ((node_op[inner[candidate]] == _MUL) & (arity[inner[candidate]] == 2)
+                          & (uses[operand[candidate]] == 1))
+    fusable &= node_op[owner] == _ADD
+    absorbed = np.zeros(len(node_op), dtype=bool)
+    absorbed[inner[fusable]] = True
+    op = node_op.copy()
+    op[np.unique(owner[fusable])] = _SOP
+    kept = np.flatnonzero(~absorbed)
+    # the operands of the nodes kept: a pair per operand of a sum of products (the fused
+    # product's two operands, or the operand and -1), the operand itself otherwise
+    at = ~absorbed[owner]
+    owner, operand, inner, fusable = owner[at], operand[at], inner[at], fusable[at]
+    pairs = op[owner] == _SOP
+    width = np.where(pairs, 2, 1)
+    start = np.cumsum(width) - width
+    out = np.empty(int(width.sum()), dtype=np.int64)
+    out[start] = operand
+    out[start[pairs] + 1] = -1
+    fused_lo = node_lo[inner[fusable]]
+    out[start[fusable]] = idx[fused_lo]
+    out[start[fusable] + 1] = idx[fused_lo + 1]
+    per_node = np.bincount(np.searchsorted(kept, owner), weights=width,
+                           minlength=len(kept)).astype(np.int64)
+    hi = np.cumsum(per_node)
+    return op[kept], hi - per_node, hi, kept + first, out
 
 
 def evaluate_many(jobs: Sequence[tuple[Circuit, np.ndarray]]) -> list[np.ndarray]:
@@ -179,21 +227,22 @@ class Library:
         templates = self._template_circuits
         node_off, idx_off, out_off = [0], [0], [0]
         for c in templates:
-            node_off.append(node_off[-1] + len(c._node_op))
-            idx_off.append(idx_off[-1] + len(c.idx))
+            node_off.append(node_off[-1] + len(c._schedule[0]))
+            idx_off.append(idx_off[-1] + len(c._schedule[4]))
             out_off.append(out_off[-1] + len(c.outputs))
         cat = lambda parts, dtype: (np.concatenate(parts).astype(dtype) if parts  # noqa: E731
                                     else np.zeros(0, dtype))
-        node_lo = cat([c._node_lo + off for c, off in zip(templates, idx_off)], np.int64)
-        node_hi = cat([c._node_hi + off for c, off in zip(templates, idx_off)], np.int64)
+        node_lo = cat([c._schedule[1] + off for c, off in zip(templates, idx_off)], np.int64)
+        node_hi = cat([c._schedule[2] + off for c, off in zip(templates, idx_off)], np.int64)
         self._slot_template = i64([t for t, _ in self._slots])
         slot_off = {k: [0] for k in ("const", "pos", "neg")}
         for _, c in self._slots:
             for k, a in (("const", c.const_val), ("pos", c.pos_col), ("neg", c.neg_col)):
                 slot_off[k].append(slot_off[k][-1] + len(a))
-        return (i64([c.n_nodes for c in templates]), i64([c._leaf_ranges[2] for c in templates]),
-                i64(node_off), cat([c._node_op for c in templates], np.int64), node_lo, node_hi,
-                cat([c.idx for c in templates], np.int64), i64(out_off),
+        return (i64([c.n_nodes for c in templates]),
+                cat([c._schedule[3] for c in templates], np.int64),
+                i64(node_off), cat([c._schedule[0] for c in templates], np.int64), node_lo,
+                node_hi, cat([c._schedule[4] for c in templates], np.int64), i64(out_off),
                 cat([c.outputs for c in templates], np.int64),
                 i64([len(c.const_val) for c in templates]),
                 i64([len(c.pos_col) for c in templates]),
@@ -213,7 +262,7 @@ class Library:
             col_offsets = [self.columns(tuple(range(out.shape[1])))] * len(slots)
         if self._arrays is None:
             self._arrays = self._build()
-        i64 = lambda x: np.fromiter(x, dtype=np.int64)  # noqa: E731
+        i64 = lambda x: np.asarray(x, dtype=np.int64)  # noqa: E731
         slots = i64(slots)
         # the interpreter takes the entries of one circuit structure side by side
         order = np.argsort(self._slot_template[slots], kind="stable")
@@ -227,15 +276,16 @@ _LANES = 32
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _interpret(t_nodes, t_first, t_node_off, node_op, node_lo, node_hi, idx, t_out_off, outputs,
+def _interpret(t_nodes, dst, t_node_off, node_op, node_lo, node_hi, idx, t_out_off, outputs,
                t_const, t_pos, t_neg, s_template, s_const, s_pos, s_neg, const, pos, neg,
                max_nodes, cols, weights, e_slot, e_row, e_out_row, e_cols, order,
                out):  # pragma: no cover (compiled; its Python is never run)
     """The circuit interpreter. Entries in ``order`` (grouped by circuit structure) are taken
-    up to ``_LANES`` of one structure at a time; node by node (node order is topological),
-    each node computed for all of them. Each state's n-ary sums and products accumulate left to
-    right, as one state alone would (IEEE division: 0/0 is nan), so an answer does not depend
-    on the batch."""
+    up to ``_LANES`` of one structure at a time; node by node in the schedule's order (each
+    structure's :func:`_fuse` schedule, topological; ``dst``: the node each computes), each
+    node computed for all of them. Each state's n-ary sums and products accumulate left to
+    right, as one state alone would (IEEE division: 0/0 is nan; no fused multiply-add), so an
+    answer does not depend on the batch."""
     v = np.empty((max_nodes, _LANES))
     acc = np.empty(_LANES)
     n_entries = order.shape[0]
@@ -257,12 +307,37 @@ def _interpret(t_nodes, t_first, t_node_off, node_op, node_lo, node_hi, idx, t_o
                 v[nc + a, b] = weights[r, pos[p0 + a]]
             for a in range(nneg):
                 v[nc + npos + a, b] = 1.0 - weights[r, neg[n0 + a]]
-        first, u0 = t_first[t], t_node_off[t]
-        for u in range(u0, t_node_off[t + 1]):
+        for u in range(t_node_off[t], t_node_off[t + 1]):
             lo, hi, op = node_lo[u], node_hi[u], node_op[u]
-            d = first + u - u0
+            d = dst[u]
             s = idx[lo]
-            if op == 2:  # _DIV
+            if op == 4:  # _SOP: operand pairs (a, b) add a * b, (a, -1) adds a
+                s2 = idx[lo + 1]
+                if s2 < 0:
+                    for b in range(m):
+                        acc[b] = v[s, b]
+                else:
+                    for b in range(m):
+                        acc[b] = v[s, b] * v[s2, b]
+                for q in range(lo + 2, hi, 2):
+                    s, s2 = idx[q], idx[q + 1]
+                    if s2 < 0:
+                        for b in range(m):
+                            acc[b] = acc[b] + v[s, b]
+                    else:
+                        for b in range(m):
+                            acc[b] = acc[b] + v[s, b] * v[s2, b]
+                for b in range(m):
+                    v[d, b] = acc[b]
+            elif hi - lo == 2 and op < 2:  # a binary sum or product (most nodes): one pass
+                s2 = idx[lo + 1]
+                if op == 1:
+                    for b in range(m):
+                        v[d, b] = v[s, b] * v[s2, b]
+                else:
+                    for b in range(m):
+                        v[d, b] = v[s, b] + v[s2, b]
+            elif op == 2:  # _DIV
                 s2 = idx[lo + 1]
                 for b in range(m):
                     v[d, b] = v[s, b] / v[s2, b]
@@ -583,6 +658,10 @@ class CompiledEngine:
         self._library = Library()  # the circuits in use, for the interpreter
         self._sightings: OrderedDict[object, int] = OrderedDict()  # deferred circuits' uses
         self._generation = 0
+        self.max_slots = 4 * max_circuits + 64  # the library's slots, before it is renewed
+        #: key -> (library generation, its circuits' (slot, output offset), from parts?): a
+        #: key met again skips the circuit and part lookups
+        self._plans: dict[frozenset, tuple[int, list[tuple[int, int]], bool]] = {}
         self._parsed: dict[str, tuple[str, float, bool, bool] | None] = {}
         self._disk = DiskCache.default() if disk_cache is True else (disk_cache or None)
         self._stats = {"states": 0, "batches": 0, "memo_hits": 0, "circuit_hits": 0,
@@ -595,9 +674,10 @@ class CompiledEngine:
         """Counters: states served, memo and circuit hits, compilations, fallbacks, time."""
         return {**self._stats, "cached_circuits": len(self._circuits), "memo_size": len(self._memo)}
 
-    def _parse(self, fact: str) -> tuple[str, float, int] | None:
+    def _parse(self, fact: str) -> tuple[str, float, int]:
         """(atom, probability, column): column is the atom's weight column if it is in the
-        universe, -1 for a key atom, -2 for an irrelevant one; None: not a plain ground fact."""
+        universe, -1 for a key atom, -2 for an irrelevant one; :data:`_NOT_PLAIN` (column -3):
+        not a plain ground fact."""
         parsed = parse_fact(fact)
         if parsed is not None:
             atom, prob, sig = parsed
@@ -608,7 +688,7 @@ class CompiledEngine:
                 parsed = (atom, prob, self._columns.get(atom, -1))
         if len(self._parsed) >= self.max_parsed:
             self._parsed.clear()
-        self._parsed[fact] = parsed if parsed is not None else _NOT_PLAIN
+        parsed = self._parsed[fact] = parsed if parsed is not None else _NOT_PLAIN
         return parsed
 
     def _circuit(self, key: object, atoms: Sequence[str] | None = None,
@@ -752,11 +832,17 @@ class CompiledEngine:
     def query_batch(self, batch: Sequence[Sequence[str]]) -> np.ndarray:
         """``[batch, labels]`` probabilities, columns in label declaration order."""
         out = np.empty((len(batch), len(self.pack.labels)))
+        if len(self._library) > self.max_slots:
+            # evicted circuits' slots: the library anew, between batches (a batch's entries
+            # name slots of one library)
+            self._library = Library()
+            self._generation += 1
         memo, parsed_get, stats = self._memo, self._parsed.get, self._stats
         groups: dict[frozenset, list[int]] = {}  # key -> pending states
         pending: list[tuple[int, tuple[str, ...], int, int]] = []  # (i, memo key, cols range)
         cols: list[int] = []  # universe columns of the pending states' facts, state after state
         vals: list[float] = []
+        cols_append, vals_append = cols.append, vals.append
         for i, facts in enumerate(batch):
             memo_key = tuple(facts)
             hit = memo.get(memo_key)
@@ -768,20 +854,17 @@ class CompiledEngine:
             mark = len(cols)
             key: list[tuple[str, float]] = []  # other atoms, baked into the circuit
             for fact in facts:
-                parsed = parsed_get(fact)
-                if parsed is None:
-                    parsed = self._parse(fact)
-                if parsed is None or parsed is _NOT_PLAIN:
-                    break
-                atom, p, col = parsed
+                atom, p, col = parsed_get(fact) or self._parse(fact)
                 if col >= 0:
-                    cols.append(col)
-                    vals.append(p)
+                    cols_append(col)
+                    vals_append(p)
                 elif col == -1:
                     key.append((atom, p))
+                elif col == -3:  # not a plain ground fact
+                    break
                 # col == -2: the predicate occurs nowhere in the pack, it cannot matter
             else:
-                if len(key) > 1 and len({atom for atom, _ in key}) < len(key):
+                if len(key) > 1 and len(dict(key)) < len(key):
                     key = list(_noisy_or(key).items())
                 groups.setdefault(frozenset(key), []).append(len(pending))
                 pending.append((i, memo_key, mark, len(cols)))
@@ -791,11 +874,26 @@ class CompiledEngine:
             stats["fallbacks"] += 1
             self._remember(memo_key, out[i])
         weights = self._weight_matrix(pending, cols, vals)
-        entries: tuple[list[int], list[int], list[int], list[int]] = ([], [], [], [])
+        entries: tuple[list[int], list[int], list[int]] = ([], [], [])  # slot, state, offset
         all_labels = self._library.columns(tuple(range(out.shape[1])))
         jobs, job_members = [], []
         answered: list[int] = []  # pending states answered from circuits of the universe
+        plans, circuits = self._plans, self._circuits
         for key, members in groups.items():
+            plan = plans.get(key)
+            if plan is not None and plan[0] == self._generation:
+                # the circuits this key was answered from last time, still in the library
+                for slot, offset in plan[1]:
+                    entries[0].extend([slot] * len(members))
+                    entries[1].extend(members)
+                    entries[2].extend([offset] * len(members))
+                stats["circuit_hits"] += len(plan[1])
+                if plan[2]:
+                    stats["part_states"] += len(members)
+                elif key in circuits:  # recently used, as a lookup would have marked it
+                    circuits.move_to_end(key)
+                answered.extend(members)
+                continue
             circuit = self._circuit(key, uses=0 if self._universe else len(members))
             if circuit is DEFERRED:  # no universe: the key is every fact, one answer serves all
                 answer = self._reference.query(pending[members[0]][1])
@@ -816,18 +914,24 @@ class CompiledEngine:
                 continue
             if circuit is None:
                 stats["part_states"] += len(members)
+            placed = []
             for label_cols, part in parts:
                 slot = self._slot(part)
                 offset = all_labels if label_cols is None else self._library.columns(label_cols)
+                placed.append((slot, offset))
                 entries[0].extend([slot] * len(members))
                 entries[1].extend(members)
-                entries[2].extend(pending[r][0] for r in members)
-                entries[3].extend([offset] * len(members))
+                entries[2].extend([offset] * len(members))
             answered.extend(members)
+            if len(plans) >= self.max_circuits:  # (bounded like the circuit cache)
+                plans.clear()
+            plans[key] = (self._generation, placed, circuit is None)
         t0 = time.perf_counter()
         if entries[0]:
-            self._library.evaluate(weights, *entries, out)
-        for r in answered:
+            states = np.array(entries[1], dtype=np.int64)
+            out_rows = np.array([i for i, *_ in pending], dtype=np.int64)[states]
+            self._library.evaluate(weights, entries[0], states, out_rows, entries[2], out)
+        for r in answered if self.max_memo > 0 else ():
             i, memo_key = pending[r][:2]
             self._remember(memo_key, out[i])
         for members, values in zip(job_members, evaluate_many(jobs)):
@@ -860,9 +964,6 @@ class CompiledEngine:
         slot = getattr(circuit, "_slot", None)
         if slot is not None and slot[0] == self._generation:
             return slot[1]
-        if len(self._library) > 4 * self.max_circuits + 64:  # evicted circuits' slots: anew
-            self._library = Library()
-            self._generation += 1
         index = self._library.slot(circuit)
         circuit._slot = (self._generation, index)
         return index

@@ -1,0 +1,110 @@
+"""The compiled engine of an earlier commit beside the working tree's, in one process, on the
+same fresh states: the ratio docs/performance.md reports for a change to the engine.
+
+    python benchmarks/engine_side_by_side.py --before a34dd3c movers_pairs.pl gridworld-intermediate
+
+Each target is a pack of ``benchmarks/packs/`` (its states: :func:`movers_states`) or a
+scenario (distinct states of ``dio-bench bench``'s random rollouts). Both engines answer the
+same batches of 64 fresh states with the answer memo off, in alternating rounds of at least
+0.5 s of this process's CPU time (so a busy machine slows both alike); the figure is the
+median over rounds of the per-round ratio. The answers are compared bit for bit.
+
+The earlier engine is ``dio_bench/oracle/compiled.py`` as committed at ``--before``, loaded
+as a module of its own beside the current package (so it must be import-compatible with it);
+its interpreter is compiled afresh, not read from numba's cache.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib.util
+import subprocess
+import sys
+import tempfile
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+from test_unseen_packs import PACKS, movers_states  # noqa: E402
+
+from dio_bench.oracle import Oracle, compiled  # noqa: E402
+
+BATCH = 64
+FRESH = 4096
+
+
+def engine_module(revision: str):
+    """``dio_bench/oracle/compiled.py`` at ``revision``, imported as a module of its own."""
+    root = Path(__file__).resolve().parents[1]
+    text = subprocess.run(["git", "show", f"{revision}:dio_bench/oracle/compiled.py"], cwd=root,
+                          check=True, capture_output=True, text=True).stdout
+    path = Path(tempfile.mkdtemp()) / "compiled_before.py"
+    path.write_text(text.replace("cache=True", "cache=False"))
+    spec = importlib.util.spec_from_file_location("compiled_before", path)
+    module = importlib.util.module_from_spec(spec)
+    sys.modules[spec.name] = module  # (dataclasses look their module up)
+    spec.loader.exec_module(module)
+    return module
+
+
+def states(target: str) -> tuple[Oracle, list, list]:
+    """The oracle, warm-up states and fresh states of a pack or scenario."""
+    if target.endswith(".pl"):
+        oracle = Oracle.from_file(PACKS / target)
+        return (oracle, movers_states(1024, inputs=oracle.pack.inputs),
+                movers_states(FRESH, seed=1, inputs=oracle.pack.inputs))
+    from dio_bench.bench import sample_states
+    from dio_bench.scenarios import get
+    scenario = get(target)
+    oracle = Oracle.from_file(scenario.rules)
+    seen: set = set()
+    distinct = [s for s in sample_states(scenario, 40_000)
+                if not (tuple(s) in seen or seen.add(tuple(s)))]
+    half = len(distinct) // 2
+    fresh = distinct[half:half + FRESH]
+    return oracle, distinct[:half], (fresh * (FRESH // len(fresh) + 1))[:FRESH]
+
+
+def compare(target: str, before, rounds: int) -> str:
+    oracle, warm, fresh = states(target)
+    engines = {"before": before.CompiledEngine(oracle.pack, max_memo=0),
+               "now": compiled.CompiledEngine(oracle.pack, max_memo=0)}
+    for engine in engines.values():
+        engine.query_batch(warm)
+    rates: dict[str, list[float]] = {name: [] for name in engines}
+    answers = {}
+    for _ in range(rounds):
+        for name, engine in engines.items():
+            t0, n = time.process_time(), 0
+            while True:
+                out = [engine.query_batch(fresh[i:i + BATCH]) for i in range(0, FRESH, BATCH)]
+                n += FRESH
+                if time.process_time() - t0 >= 0.5:
+                    break
+            rates[name].append(n / (time.process_time() - t0))
+            answers[name] = np.concatenate(out)
+    ratio = np.array(rates["now"]) / np.array(rates["before"])
+    same = np.array_equal(answers["now"], answers["before"], equal_nan=True)
+    return (f"{target}: before {np.median(rates['before']):,.0f}/s, now "
+            f"{np.median(rates['now']):,.0f}/s (CPU time); now/before {np.median(ratio):.2f} "
+            f"(rounds {ratio.min():.2f}-{ratio.max():.2f}); answers "
+            f"{'bitwise the same' if same else 'DIFFER'}")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("targets", nargs="+", help="packs of benchmarks/packs/ or scenarios")
+    parser.add_argument("--before", required=True, help="the git revision to compare with")
+    parser.add_argument("--rounds", type=int, default=5)
+    args = parser.parse_args()
+    warnings.simplefilter("ignore")  # (the packs past the bound warn once each)
+    before = engine_module(args.before)
+    for target in args.targets:
+        print(compare(target, before, args.rounds), flush=True)
+
+
+if __name__ == "__main__":
+    main()
