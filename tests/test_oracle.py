@@ -174,7 +174,7 @@ def test_fused_sums_of_products_keep_every_rounding():
                                 "jam :- move(O, D), move(O2, D), O < O2.\n")
     atoms = sorted(pack.inputs)
     circuit = compile_circuit(pack, atoms, coins=True)
-    assert (circuit._schedule[0] == _SOP).any()
+    assert (circuit.schedule.op == _SOP).any()
     rng = np.random.default_rng(0)
     weights = np.vstack([rng.random((40, len(atoms))),
                          (rng.random((40, len(atoms))) < 0.5).astype(float)])

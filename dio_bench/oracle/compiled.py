@@ -50,7 +50,7 @@ import warnings
 from collections import OrderedDict
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import numba
 import numpy as np
@@ -85,8 +85,9 @@ class Circuit:
     is shallow), quotients and complements. Level ``k`` computes nodes
     ``bounds[k]:bounds[k+1]`` with operation ``level_op[k]`` from the operand nodes
     ``idx[ib[k]:ib[k+1]]``, its ``j``-th node taking operands from ``starts[bounds[k] + j]`` on.
-    So node order is topological, and the interpreter (:class:`Library`) computes the nodes in
-    that order.
+    So node order is topological. ``schedule`` (derived, not stored) is what the interpreter
+    (:class:`Library`) computes, in that order: the inner nodes, with each product that one
+    sum alone uses computed inside that sum (:func:`_fuse`).
     """
 
     params: dict[str, int]          # canonical atom text -> weight column
@@ -121,7 +122,7 @@ class Circuit:
             node_hi[lo:hi - 1] = node_lo[lo + 1:hi]
             if hi > lo:
                 node_hi[hi - 1] = self.ib[k + 1]
-        self._schedule = _fuse(first, node_op, node_lo, node_hi, self.idx, self.outputs,
+        self.schedule = _fuse(first, node_op, node_lo, node_hi, self.idx, self.outputs,
                                self.n_nodes)
         self.structure = hashlib.sha1(b"".join(
             np.ascontiguousarray(a, dtype=np.int64).tobytes() for a in (
@@ -138,8 +139,19 @@ class Circuit:
         return out
 
 
+class Schedule(NamedTuple):
+    """What the interpreter computes of a circuit, in order: node ``k`` of the schedule is
+    circuit node ``dst[k]``, operation ``op[k]`` over ``operands[lo[k]:hi[k]]``."""
+
+    op: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    dst: np.ndarray
+    operands: np.ndarray
+
+
 def _fuse(first: int, node_op: np.ndarray, node_lo: np.ndarray, node_hi: np.ndarray,
-          idx: np.ndarray, outputs: np.ndarray, n_nodes: int) -> tuple[np.ndarray, ...]:
+          idx: np.ndarray, outputs: np.ndarray, n_nodes: int) -> Schedule:
     """The interpreter's schedule of a circuit: per node computed, its operation, operand
     range and destination node, and the operands. A binary product used only by one sum is
     computed inside that sum (a *sum of products*, :data:`_SOP`: operands in pairs, the
@@ -177,7 +189,7 @@ def _fuse(first: int, node_op: np.ndarray, node_lo: np.ndarray, node_hi: np.ndar
     per_node = np.bincount(np.searchsorted(kept, owner), weights=width,
                            minlength=len(kept)).astype(np.int64)
     hi = np.cumsum(per_node)
-    return op[kept], hi - per_node, hi, kept + first, out
+    return Schedule(op[kept], hi - per_node, hi, kept + first, out)
 
 
 def evaluate_many(jobs: Sequence[tuple[Circuit, np.ndarray]]) -> list[np.ndarray]:
@@ -227,22 +239,22 @@ class Library:
         templates = self._template_circuits
         node_off, idx_off, out_off = [0], [0], [0]
         for c in templates:
-            node_off.append(node_off[-1] + len(c._schedule[0]))
-            idx_off.append(idx_off[-1] + len(c._schedule[4]))
+            node_off.append(node_off[-1] + len(c.schedule.op))
+            idx_off.append(idx_off[-1] + len(c.schedule.operands))
             out_off.append(out_off[-1] + len(c.outputs))
         cat = lambda parts, dtype: (np.concatenate(parts).astype(dtype) if parts  # noqa: E731
                                     else np.zeros(0, dtype))
-        node_lo = cat([c._schedule[1] + off for c, off in zip(templates, idx_off)], np.int64)
-        node_hi = cat([c._schedule[2] + off for c, off in zip(templates, idx_off)], np.int64)
+        node_lo = cat([c.schedule.lo + off for c, off in zip(templates, idx_off)], np.int64)
+        node_hi = cat([c.schedule.hi + off for c, off in zip(templates, idx_off)], np.int64)
         self._slot_template = i64([t for t, _ in self._slots])
         slot_off = {k: [0] for k in ("const", "pos", "neg")}
         for _, c in self._slots:
             for k, a in (("const", c.const_val), ("pos", c.pos_col), ("neg", c.neg_col)):
                 slot_off[k].append(slot_off[k][-1] + len(a))
         return (i64([c.n_nodes for c in templates]),
-                cat([c._schedule[3] for c in templates], np.int64),
-                i64(node_off), cat([c._schedule[0] for c in templates], np.int64), node_lo,
-                node_hi, cat([c._schedule[4] for c in templates], np.int64), i64(out_off),
+                cat([c.schedule.dst for c in templates], np.int64),
+                i64(node_off), cat([c.schedule.op for c in templates], np.int64), node_lo,
+                node_hi, cat([c.schedule.operands for c in templates], np.int64), i64(out_off),
                 cat([c.outputs for c in templates], np.int64),
                 i64([len(c.const_val) for c in templates]),
                 i64([len(c.pos_col) for c in templates]),
