@@ -51,6 +51,7 @@ import numpy as np
 
 from dio_bench.errors import DioError
 from dio_bench.oracle import Oracle
+from dio_bench.scenarios import discrete_actions
 
 #: the largest |δ| of a logit shift (beyond it every probability is 0 or 1 to float precision)
 MAX_SHIFT = 30.0
@@ -368,8 +369,6 @@ def observe(adapter, targets: Sequence[Any], starts: Sequence[bool], space) -> N
     """Tell an adapter with a memory (a delayed sensor) that ``targets`` reached new states
     (``starts``: episodes that began); any other adapter is left alone. ``space``: the action
     space, whose every action the memory reads (a Discrete one)."""
-    from dio_bench.check.rollout import discrete_actions
-
     remember = getattr(adapter, "observe", None)
     if remember is None:
         return

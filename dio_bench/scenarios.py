@@ -46,6 +46,12 @@ def episode_seeds(seed: int, n: int) -> list[int]:
     return np.random.default_rng([seed, 0xD10]).integers(2**31, size=n).tolist()
 
 
+def discrete_actions(space) -> int | None:
+    """The number of actions of a Discrete space starting at 0 (None for any other space)."""
+    n = getattr(space, "n", None)
+    return int(n) if n is not None and getattr(space, "start", 0) == 0 else None
+
+
 def outcome_is(outcome: str) -> Realised:
     """A label realised exactly when the step ends the episode with ``outcome``."""
     return lambda info: float(info.get("outcome") == outcome)

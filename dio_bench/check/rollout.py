@@ -12,7 +12,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from dio_bench.errors import DioError
-from dio_bench.scenarios import OUTCOMES, Scenario
+from dio_bench.scenarios import OUTCOMES, Scenario, discrete_actions
 
 
 @dataclass
@@ -124,12 +124,6 @@ def rollout(scenario: Scenario, oracle=None, *, episodes: int | None = None,
             p = oracle.query_batch([f for step in ro.every_action for f in step])
             ro.potential = best_action_value(p.reshape(ro.steps, n, -1), oracle.indicators)
     return ro
-
-
-def discrete_actions(space) -> int | None:
-    """The number of actions of a Discrete space starting at 0 (None for any other space)."""
-    n = getattr(space, "n", None)
-    return int(n) if n is not None and getattr(space, "start", 0) == 0 else None
 
 
 def _actions(space, every_action: bool) -> range | None:

@@ -251,8 +251,7 @@ class Library:
         for _, c in self._slots:
             for k, a in (("const", c.const_val), ("pos", c.pos_col), ("neg", c.neg_col)):
                 slot_off[k].append(slot_off[k][-1] + len(a))
-        return (i64([c.n_nodes for c in templates]),
-                cat([c.schedule.dst for c in templates], np.int64),
+        return (cat([c.schedule.dst for c in templates], np.int64),
                 i64(node_off), cat([c.schedule.op for c in templates], np.int64), node_lo,
                 node_hi, cat([c.schedule.operands for c in templates], np.int64), i64(out_off),
                 cat([c.outputs for c in templates], np.int64),
@@ -288,7 +287,7 @@ _LANES = 32
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _interpret(t_nodes, dst, t_node_off, node_op, node_lo, node_hi, idx, t_out_off, outputs,
+def _interpret(dst, t_node_off, node_op, node_lo, node_hi, idx, t_out_off, outputs,
                t_const, t_pos, t_neg, s_template, s_const, s_pos, s_neg, const, pos, neg,
                max_nodes, cols, weights, e_slot, e_row, e_out_row, e_cols, order,
                out):  # pragma: no cover (compiled; its Python is never run)
@@ -895,57 +894,49 @@ class CompiledEngine:
             plan = plans.get(key)
             if plan is not None and plan[0] == self._generation:
                 # the circuits this key was answered from last time, still in the library
-                for slot, offset in plan[1]:
-                    entries[0].extend([slot] * len(members))
-                    entries[1].extend(members)
-                    entries[2].extend([offset] * len(members))
                 stats["circuit_hits"] += len(plan[1])
-                if plan[2]:
-                    stats["part_states"] += len(members)
-                elif key in circuits:  # recently used, as a lookup would have marked it
+                if not plan[2] and key in circuits:  # recently used, as a lookup marks it
                     circuits.move_to_end(key)
-                answered.extend(members)
-                continue
-            circuit = self._circuit(key, uses=0 if self._universe else len(members))
-            if circuit is DEFERRED:  # no universe: the key is every fact, one answer serves all
-                answer = self._reference.query(pending[members[0]][1])
-                for r in members:
-                    i, memo_key = pending[r][:2]
-                    out[i] = answer
-                    self._remember(memo_key, answer)
-                stats["fallbacks"] += len(members)
-                stats["deferred"] += len(members)
-                continue
-            parts = [(None, circuit)] if circuit is not None else (
-                self._parts(key) if self._universe else None)
-            if parts is None:  # past the limits: smaller circuits, then the reference
-                seen = [(pending[r][0], pending[r][1],
-                         {c: weights[r, c] for c in cols[pending[r][2]:pending[r][3]]})
-                        for r in members]
-                self._seen_jobs(key, seen, out, jobs, job_members)
-                continue
-            if circuit is None:
+            else:
+                circuit = self._circuit(key, uses=0 if self._universe else len(members))
+                if circuit is DEFERRED:  # no universe: the key is every fact, one answer
+                    answer = self._reference.query(pending[members[0]][1])
+                    for r in members:
+                        i, memo_key = pending[r][:2]
+                        out[i] = answer
+                        self._remember(memo_key, answer)
+                    stats["fallbacks"] += len(members)
+                    stats["deferred"] += len(members)
+                    continue
+                parts = [(None, circuit)] if circuit is not None else (
+                    self._parts(key) if self._universe else None)
+                if parts is None:  # past the limits: smaller circuits, then the reference
+                    seen = [(pending[r][0], pending[r][1],
+                             {c: weights[r, c] for c in cols[pending[r][2]:pending[r][3]]})
+                            for r in members]
+                    self._seen_jobs(key, seen, out, jobs, job_members)
+                    continue
+                placed = [(self._slot(part), all_labels if label_cols is None
+                           else self._library.columns(label_cols)) for label_cols, part in parts]
+                if len(plans) >= self.max_circuits:  # (bounded like the circuit cache)
+                    plans.clear()
+                plan = plans[key] = (self._generation, placed, circuit is None)
+            if plan[2]:
                 stats["part_states"] += len(members)
-            placed = []
-            for label_cols, part in parts:
-                slot = self._slot(part)
-                offset = all_labels if label_cols is None else self._library.columns(label_cols)
-                placed.append((slot, offset))
+            for slot, offset in plan[1]:
                 entries[0].extend([slot] * len(members))
                 entries[1].extend(members)
                 entries[2].extend([offset] * len(members))
             answered.extend(members)
-            if len(plans) >= self.max_circuits:  # (bounded like the circuit cache)
-                plans.clear()
-            plans[key] = (self._generation, placed, circuit is None)
         t0 = time.perf_counter()
         if entries[0]:
             states = np.array(entries[1], dtype=np.int64)
             out_rows = np.array([i for i, *_ in pending], dtype=np.int64)[states]
             self._library.evaluate(weights, entries[0], states, out_rows, entries[2], out)
-        for r in answered if self.max_memo > 0 else ():
-            i, memo_key = pending[r][:2]
-            self._remember(memo_key, out[i])
+        if self.max_memo > 0:  # (no call per state when the memo is off)
+            for r in answered:
+                i, memo_key = pending[r][:2]
+                self._remember(memo_key, out[i])
         for members, values in zip(job_members, evaluate_many(jobs)):
             for r, (i, memo_key, _) in enumerate(members):
                 out[i] = values[r]

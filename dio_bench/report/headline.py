@@ -121,6 +121,7 @@ def standings(sections: Sections, rankings: dict, baselines: Sequence[str]) -> l
 
         met = [(n, g) for n, g in scenarios if any(best(b, g)[0] for b in baselines)]
         shown = met or scenarios
+        planned_seeds = {n: _planned_seeds(n) for n, _ in shown}
         parts, interim = [], []
         for method in ("dio", *baselines):
             ran = {short[n]: best(method, g) for n, g in shown}
@@ -128,7 +129,7 @@ def standings(sections: Sections, rankings: dict, baselines: Sequence[str]) -> l
             if ran:
                 parts.append(f"`{method}` {_places(ran)}")
             for n, g in shown:
-                planned = _planned_seeds(n)
+                planned = planned_seeds[n]
                 seeds = [int(r.cell["seeds"]) for r in g
                          if r.cell["method"] == method and "seeds" in r.cell]
                 if planned and seeds and max(seeds) < planned:
