@@ -7,11 +7,13 @@ Each target is a pack of ``benchmarks/packs/`` (its states: :func:`movers_states
 scenario (distinct states of ``dio-bench bench``'s random rollouts). Both engines answer the
 same batches of 64 fresh states with the answer memo off, in alternating rounds of at least
 0.5 s of this process's CPU time (so a busy machine slows both alike); the figure is the
-median over rounds of the per-round ratio. The answers are compared bit for bit.
+median over rounds of the per-round ratio. The answers are compared bit for bit (else their
+largest difference is printed).
 
 The earlier engine is ``dio_bench/oracle/compiled.py`` as committed at ``--before``, loaded
 as a module of its own beside the current package (so it must be import-compatible with it);
-its interpreter is compiled afresh, not read from numba's cache.
+its interpreter is compiled afresh, not read from numba's cache, and its circuits with coins
+by its own compilation, in this process. Neither engine reads or writes the disk cache.
 """
 
 from __future__ import annotations
@@ -47,7 +49,30 @@ def engine_module(revision: str):
     module = importlib.util.module_from_spec(spec)
     sys.modules[spec.name] = module  # (dataclasses look their module up)
     spec.loader.exec_module(module)
+    module.bounded = _InProcess(module)
     return module
+
+
+class _InProcess:
+    """The earlier module's compilations with coins (the retry past the limits), run by its
+    own ``trace_circuit`` in this process, unbounded: the bounded worker would run the current
+    one's. Every other request goes to the bounded worker (the pack as written, compiled
+    alike by both)."""
+
+    def __init__(self, module) -> None:
+        self.module = module
+
+    def run(self, request: dict, limits) -> tuple[dict, dict]:
+        from dio_bench.oracle import bounded
+        from dio_bench.oracle.safety import make_engine
+        if not request.get("coins"):
+            return bounded.run(request, limits)
+        circuit = self.module.trace_circuit(
+            request["program"], request["labels"], request["atoms"],
+            [(a, float(p)) for a, p in request["fixed"]],
+            make_engine(bool(request.get("trusted")), None), bool(request.get("coins")))
+        return ({"n_nodes": circuit.n_nodes},
+                {k: getattr(circuit, k) for k in self.module.Circuit.ARRAYS})
 
 
 def states(target: str) -> tuple[Oracle, list, list]:
@@ -70,8 +95,9 @@ def states(target: str) -> tuple[Oracle, list, list]:
 
 def compare(target: str, before, rounds: int) -> str:
     oracle, warm, fresh = states(target)
-    engines = {"before": before.CompiledEngine(oracle.pack, max_memo=0),
-               "now": compiled.CompiledEngine(oracle.pack, max_memo=0)}
+    # no disk cache: each engine's circuits are its own compilations
+    engines = {"before": before.CompiledEngine(oracle.pack, max_memo=0, disk_cache=False),
+               "now": compiled.CompiledEngine(oracle.pack, max_memo=0, disk_cache=False)}
     for engine in engines.values():
         engine.query_batch(warm)
     rates: dict[str, list[float]] = {name: [] for name in engines}
@@ -88,10 +114,12 @@ def compare(target: str, before, rounds: int) -> str:
             answers[name] = np.concatenate(out)
     ratio = np.array(rates["now"]) / np.array(rates["before"])
     same = np.array_equal(answers["now"], answers["before"], equal_nan=True)
+    # a change of circuit (another vtree) computes the same distribution with other roundings
+    gap = float(np.nanmax(np.abs(answers["now"] - answers["before"])))
     return (f"{target}: before {np.median(rates['before']):,.0f}/s, now "
             f"{np.median(rates['now']):,.0f}/s (CPU time); now/before {np.median(ratio):.2f} "
             f"(rounds {ratio.min():.2f}-{ratio.max():.2f}); answers "
-            f"{'bitwise the same' if same else 'DIFFER'}")
+            f"{'bitwise the same' if same else f'differ by at most {gap:.1e}'}")
 
 
 def main() -> None:

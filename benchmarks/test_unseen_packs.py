@@ -22,9 +22,8 @@ ACTIONS = ("stay", "up", "down", "left", "right")
 STATES = 1024
 FRESH = 4096
 #: of issue 49's kind (several movers, tens of declared input atoms, a key, negation), and two
-#: with a label over pairs of movers (past the compile bound as written). movers_jam.pl's
-#: pairwise label over 64 atoms stays past it with coins too (docs/performance.md): its
-#: states are the reference engine's, the limit of one circuit per label group
+#: with a label over pairs of movers (past the compile bound as written; per label group, with
+#: coins and the vtree ordered by input atom, they compile: docs/performance.md)
 PACK_FILES = ["movers.pl", "movers_heading.pl", "movers_pairs.pl", "movers_jam.pl"]
 REFERENCE_STATES = 10
 

@@ -381,6 +381,44 @@ def test_label_group_circuits_past_the_limit_stay_exact(monkeypatch, program, ba
         assert compiled.stats()["part_states"] == len(batch)
 
 
+def test_coins_sit_beside_their_input_in_the_vtree():
+    """Past the limits, an input's coins follow it in the vtree's leaves, inputs in the
+    universe's order (ProbLog's own order is the ground order), and the SDD is built on it,
+    minimised while compiling."""
+    from problog.formula import LogicDAG, LogicFormula
+
+    from dio_bench.oracle.compiled import _OrderedSDD, input_anchored_order
+    from dio_bench.oracle.rewrite import coins_program
+
+    program = coins_program("0.3::go(X,a); 0.3::go(X,b) :- in(X).\n"
+                            "hit :- go(3,a), go(2,b), go(1,a).\n")
+    for clause in PrologString("dio_w(0)::in(1).\ndio_w(1)::in(2).\ndio_w(2)::in(3).\n"
+                               "query(hit).\n"):
+        program.add_clause(clause)
+    dag = LogicDAG.create_from(LogicFormula.create_from(program))
+    names = [str(n.name) for _i, n, t in dag if t == "atom"]
+    order = input_anchored_order(dag, ["in(1)", "in(2)", "in(3)"])
+    leaves = [names[v - 1] for v in order]
+    assert names[0] == "in(3)"  # (grounded from the query's first goal on)
+    assert [leaf for leaf in leaves if leaf.startswith("in(")] == ["in(1)", "in(2)", "in(3)"]
+    for x in (1, 2, 3):  # each input's coins right after it
+        at = leaves.index(f"in({x})")
+        coins = [k for k, leaf in enumerate(leaves) if "dio_coin_0_" in leaf
+                 and leaf.split("(")[2].startswith(f"{x})")]
+        assert coins and coins == list(range(at + 1, at + 1 + len(coins)))
+
+    sdd = _OrderedSDD(order)
+    manager = sdd.get_manager().get_manager()  # (PySDD's; held: the vtree is the manager's)
+    vtree = manager.vtree()
+
+    def walk(node):
+        return [node.var()] if node.is_leaf() else walk(node.left()) + walk(node.right())
+
+    assert walk(vtree) == order
+    # minimised while compiling (PySDD's constructor leaves it off when given a vtree)
+    assert manager.is_auto_gc_and_minimize_on()
+
+
 def test_labels_split_by_the_key_predicates_they_reach():
     pack = RulePack.from_string(THREATS + "dio_key(wind/1).\ndio_label(gust, -1).\n"
                                 "gust :- wind(strong).\n")

@@ -28,8 +28,8 @@ answered from (its *plan*), without looking them up.
 Every compilation runs in a bounded worker process (:mod:`dio_bench.oracle.bounded`: a time
 and a memory limit, in any thread). Past a limit the engine falls back, exactly, first to one
 circuit per group of labels (those that reach the same key predicates), compiled with the
-annotated disjunctions as independent coins (:mod:`dio_bench.oracle.rewrite`) and the vtree
-minimised; then to circuits over only the atoms each state has, then to the reference engine.
+annotated disjunctions as independent coins (:mod:`dio_bench.oracle.rewrite`) and the vtree's
+leaves ordered by input atom (:func:`input_anchored_order`) and minimised; then to circuits over only the atoms each state has, then to the reference engine.
 A circuit of only one state's facts (no declared universe, or past the limits) is compiled
 the second time it is needed: the first time the reference engine answers, so that no path is
 slower than the reference on states it has not met.
@@ -56,9 +56,13 @@ import numba
 import numpy as np
 import problog.version
 from problog import get_evaluatable
+from problog.dd_formula import build_dd
 from problog.evaluator import Semiring
+from problog.formula import LogicDAG, LogicFormula
 from problog.logic import Term
 from problog.program import PrologString
+from problog.sdd_formula import SDD, SDDManager
+from pysdd.sdd import SddManager, Vtree
 
 from dio_bench.errors import RulePackError
 from dio_bench.oracle import bounded
@@ -490,8 +494,9 @@ def compile_circuit(pack: RulePack, atoms: Sequence[str],
     """Ground + compile the pack with ``atoms`` as re-weightable input facts and ``fixed``
     (atom, probability) facts baked in (ProbLog then simplifies them away); trace the circuit.
     ``labels``: the outputs (default: all of the pack's). ``coins``: annotated disjunctions
-    as independent coins (:mod:`dio_bench.oracle.rewrite`) and the SDD's vtree minimised
-    while compiling: what a pack past the limits as written is retried with.
+    as independent coins (:mod:`dio_bench.oracle.rewrite`) and the SDD's vtree ordered by
+    input atom and minimised while compiling: what a pack past the limits as written is
+    retried with.
 
     ProbLog runs in a bounded worker process: past ``limits`` (default :meth:`Limits.resolve`)
     this raises :class:`~dio_bench.oracle.bounded.LimitExceeded`; a ProbLog error is a
@@ -521,7 +526,8 @@ def trace_circuit(program_text: str, labels: Sequence[str], atoms: Sequence[str]
         program = coins_program(program_text)
         for clause in PrologString(inputs):
             program.add_clause(clause)
-        sdd = get_evaluatable("sdd").create_from(program, engine=engine, sdd_auto_gc=True)
+        dag = LogicDAG.create_from(LogicFormula.create_from(program, engine=engine))
+        sdd = build_dd(dag, _OrderedSDD(input_anchored_order(dag, atoms)))
     else:
         sdd = get_evaluatable("sdd").create_from(PrologString(program_text + "\n" + inputs),
                                                  engine=engine)
@@ -529,6 +535,55 @@ def trace_circuit(program_text: str, labels: Sequence[str], atoms: Sequence[str]
     by_name = {str(term): value for term, value in result.items()}
     outputs = [tracer.node(by_name.get(label, ("k", 0.0))) for label in labels]
     return _flatten(tracer, params, outputs)
+
+
+def input_anchored_order(dag: LogicDAG, inputs: Sequence[str]) -> list[int]:
+    """The SDD variables of ``dag``'s atoms (the k-th atom is variable k, as ProbLog numbers
+    them) in the order a vtree's leaves take them: each input atom at its place in ``inputs``,
+    followed by the atoms first conjoined with it (its annotated disjunction's coins, its
+    probabilistic facts), then every atom conjoined with no input, in ground order.
+
+    ProbLog's own order is the ground order: every input first, then every coin, so an input's
+    coins sit far from it in the vtree. Anchored, the leaves of one mover stay together and
+    spatially close inputs stay close (the universe's order), and a label over pairs of movers
+    compiles faster into a smaller circuit (docs/performance.md). The order only shapes the
+    circuit: it computes the same distribution."""
+    where = {a: k for k, a in enumerate(inputs)}
+    atoms = [(i, where.get(str(n.name))) for i, n, t in dag if t == "atom"]
+    place = {i: p for i, p in atoms}
+    anchor = {i: p for i, p in atoms if p is not None}
+    for _i, node, t in dag:
+        if t == "conj":
+            kids = [abs(c) for c in node.children]
+            found = [place[c] for c in kids if place.get(c) is not None]
+            for c in kids if found else ():
+                if c in place:
+                    anchor.setdefault(c, min(found))
+    ranked = sorted(range(len(atoms)),
+                    key=lambda k: (anchor.get(atoms[k][0], len(inputs)), atoms[k][1] is None, k))
+    return [k + 1 for k in ranked]
+
+
+class _OrderedSDD(SDD):
+    """ProbLog's SDD on a balanced vtree with its leaves in ``order`` (SDD variables), and the
+    vtree minimised while compiling (ProbLog's own: a balanced vtree in ground order)."""
+
+    def __init__(self, order: list[int]) -> None:
+        super().__init__(sdd_auto_gc=True)
+        self._order = order
+
+    def _create_manager(self) -> SDDManager:
+        manager = SDDManager(varcount=len(self._order), auto_gc=True)
+        if len(self._order) < 2 or not hasattr(manager, "_SDDManager__manager"):
+            return manager  # (no order to give, or another ProbLog: its own order then)
+        vtree = Vtree(var_count=len(self._order), var_order=self._order, vtree_type="balanced")
+        # ProbLog's manager takes a vtree only X-constrained; its PySDD manager is private
+        # (name-mangled), so the ordered one is put in its place before any atom is added.
+        # (PySDD's constructor given a vtree leaves minimisation off: it is turned on here)
+        ordered = SddManager.from_vtree(vtree)
+        ordered.auto_gc_and_minimize_on()
+        manager._SDDManager__manager = ordered
+        return manager
 
 
 def _flatten(tracer: _Tracer, params: dict[str, int], outputs: list[int]) -> Circuit:
@@ -728,7 +783,9 @@ class CompiledEngine:
         if atoms is None:
             atoms, fixed = self._universe, sorted(key)
         labels = None if part is None else [list(self.pack.labels)[c] for c in part]
-        variant = "" if part is None else "coins, labels " + ",".join(labels)
+        # (the variant names how the circuit is compiled: a circuit or a limit marker on
+        # disk from another compilation is not this one's)
+        variant = "" if part is None else "coins, vtree by inputs, labels " + ",".join(labels)
         circuit = self._disk.load(self.pack, atoms, fixed, variant) if self._disk else None
         if circuit is None and uses:
             seen = self._sightings.pop(key, 0) + uses
@@ -810,7 +867,8 @@ class CompiledEngine:
     def _parts(self, key: frozenset) -> list[tuple[tuple[int, ...], Circuit]] | None:
         """Past the limits with the pack as written: one circuit per label group, each over
         the universe with only the key facts its labels reach, annotated disjunctions as
-        coins and the vtree minimised. None if one of them is past the limits too."""
+        coins and the vtree ordered by input atom and minimised. None if one of them is past
+        the limits too."""
         parts = self._part_lists.get(key)
         if parts is not None:
             self._stats["circuit_hits"] += len(parts)
