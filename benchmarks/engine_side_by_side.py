@@ -70,7 +70,7 @@ class _InProcess:
         circuit = self.module.trace_circuit(
             request["program"], request["labels"], request["atoms"],
             [(a, float(p)) for a, p in request["fixed"]],
-            make_engine(bool(request.get("trusted")), None), bool(request.get("coins")))
+            make_engine(bool(request.get("trusted")), None), coins=True)
         return ({"n_nodes": circuit.n_nodes},
                 {k: getattr(circuit, k) for k in self.module.Circuit.ARRAYS})
 

@@ -29,7 +29,8 @@ Every compilation runs in a bounded worker process (:mod:`dio_bench.oracle.bound
 and a memory limit, in any thread). Past a limit the engine falls back, exactly, first to one
 circuit per group of labels (those that reach the same key predicates), compiled with the
 annotated disjunctions as independent coins (:mod:`dio_bench.oracle.rewrite`) and the vtree's
-leaves ordered by input atom (:func:`input_anchored_order`) and minimised; then to circuits over only the atoms each state has, then to the reference engine.
+leaves ordered by input atom (:func:`input_anchored_order`) and minimised; then to circuits
+over only the atoms each state has, then to the reference engine.
 A circuit of only one state's facts (no declared universe, or past the limits) is compiled
 the second time it is needed: the first time the reference engine answers, so that no path is
 slower than the reference on states it has not met.
@@ -549,19 +550,17 @@ def input_anchored_order(dag: LogicDAG, inputs: Sequence[str]) -> list[int]:
     compiles faster into a smaller circuit (docs/performance.md). The order only shapes the
     circuit: it computes the same distribution."""
     where = {a: k for k, a in enumerate(inputs)}
-    atoms = [(i, where.get(str(n.name))) for i, n, t in dag if t == "atom"]
-    place = {i: p for i, p in atoms}
-    anchor = {i: p for i, p in atoms if p is not None}
+    place = {i: where.get(str(n.name)) for i, n, t in dag if t == "atom"}  # (ground order)
+    anchor = {i: p for i, p in place.items() if p is not None}
     for _i, node, t in dag:
-        if t == "conj":
-            kids = [abs(c) for c in node.children]
-            found = [place[c] for c in kids if place.get(c) is not None]
-            for c in kids if found else ():
-                if c in place:
-                    anchor.setdefault(c, min(found))
-    ranked = sorted(range(len(atoms)),
-                    key=lambda k: (anchor.get(atoms[k][0], len(inputs)), atoms[k][1] is None, k))
-    return [k + 1 for k in ranked]
+        kids = [abs(c) for c in node.children] if t == "conj" else ()
+        found = [place[c] for c in kids if place.get(c) is not None]
+        for c in kids if found else ():
+            if c in place:
+                anchor.setdefault(c, min(found))
+    ranked = sorted(enumerate(place), key=lambda ki: (anchor.get(ki[1], len(inputs)),
+                                                      place[ki[1]] is None, ki[0]))
+    return [k + 1 for k, _i in ranked]
 
 
 class _OrderedSDD(SDD):
