@@ -1,9 +1,9 @@
 """Rule packs the project has never seen (issue 49's third part), measured: several movers, 64
 declared input atoms, a key, negation (benchmarks/packs/). Per pack: the first batch's time
 (compilations included); distinct states/s at batch 64 on *fresh* states (drawn after the
-warm-up, none seen before, as training meets them) with the answer memo off; the reference
-engine's states/s; and the engine's counters (compilations, limits hit, fallbacks). Measures
-only; the compiled engine's exactness is tests/test_oracle.py's."""
+warm-up, none seen before, as training meets them) with the answer memo off, the median of
+three passes; the reference engine's states/s; and the engine's counters (compilations, limits
+hit, fallbacks). Measures only; the compiled engine's exactness is tests/test_oracle.py's."""
 
 from __future__ import annotations
 
@@ -26,6 +26,9 @@ FRESH = 4096
 #: coins and the vtree ordered by input atom, they compile: docs/performance.md)
 PACK_FILES = ["movers.pl", "movers_heading.pl", "movers_pairs.pl", "movers_jam.pl"]
 REFERENCE_STATES = 10
+#: passes over the fresh states (the rate is their median: one pass is at the mercy of a busy
+#: moment of the machine)
+PASSES = 3
 
 
 def movers_states(n: int, seed: int = 0, inputs: Sequence[str] | None = None,
@@ -62,10 +65,13 @@ def test_unseen_pack_rates(benchmark, pack):
         oracle.query_batch(states[:n])  # the warm-up: the circuits of every key these states have
         oracle.engine.max_memo = 0  # then every fresh state through a circuit
         batches = [fresh[i:i + 64] for i in range(0, n, 64)]
-        t0 = time.perf_counter()
-        for batch in batches:
-            oracle.query_batch(batch)
-        warm = n / (time.perf_counter() - t0)
+        rates = []
+        for _ in range(PASSES):  # (with the memo off, every pass is the same work)
+            t0 = time.perf_counter()
+            for batch in batches:
+                oracle.query_batch(batch)
+            rates.append(n / (time.perf_counter() - t0))
+        warm = float(np.median(rates))
         # the reference engine on fresh states too (on all of them where the compiled engine
         # answered them from the reference: the same states, side by side)
         reference = Oracle(oracle.pack, engine="reference")

@@ -18,7 +18,7 @@ not plain ground facts (rules, disjunctions) go to the reference engine.
 Evaluation is one call of a compiled interpreter (numba) per batch, over every circuit its
 states need, whatever their number: a batch whose states have many keys costs what its nodes
 cost, not a numpy call per circuit level. The states of one circuit structure are computed
-side by side (each node's operation one vectorised loop over up to 32 states); each state's
+side by side (each node's operation one vectorised loop over up to 64 states); each state's
 sums and products still accumulate left to right, so an answer does not depend on which other
 states share its batch. A product that only one sum uses is computed inside that sum (a sum of
 products, most of an SDD's circuit), with the same roundings in the same order: the answers
@@ -74,7 +74,7 @@ from dio_bench.oracle.rulepack import RulePack
 
 _ADD, _MUL, _DIV, _COMP = 0, 1, 2, 3  # circuit operations; _COMP is 1 - a
 _SOP = 4  # the interpreter's sum of products (:func:`_fuse`)
-_NOT_PLAIN = ("", 0.0, -3)  # memoised "not a plain ground fact"
+_NOT_PLAIN = (-3, 0.0, None)  # memoised "not a plain ground fact"
 #: what :meth:`CompiledEngine._circuit` returns for a circuit not worth compiling yet
 DEFERRED = object()
 _NON_GROUND = re.compile(r"(?:^|[(,\[\s])[A-Z_]")
@@ -153,6 +153,8 @@ class Schedule(NamedTuple):
     hi: np.ndarray
     dst: np.ndarray
     operands: np.ndarray
+    outputs: np.ndarray
+    n_rows: int
 
 
 def _fuse(first: int, node_op: np.ndarray, node_lo: np.ndarray, node_hi: np.ndarray,
@@ -161,26 +163,28 @@ def _fuse(first: int, node_op: np.ndarray, node_lo: np.ndarray, node_hi: np.ndar
     range and destination node, and the operands. A binary product used only by one sum is
     computed inside that sum (a *sum of products*, :data:`_SOP`: operands in pairs, the
     second -1 for a plain term), with the same roundings in the same order: an SDD's
-    circuit is mostly such sums, and each fused product saves a node's pass over the states."""
+    circuit is mostly such sums, and each fused product saves a node's pass over the states.
+    A node no label needs (ProbLog's evaluation traces some) is not computed."""
     arity = node_hi - node_lo
     owner = np.repeat(np.arange(len(node_op)), arity)  # per operand position: its node
     operand = idx[:node_hi[-1]] if len(node_op) else idx[:0]  # (node order: contiguous)
-    uses = np.bincount(operand, minlength=n_nodes)
+    dead = ~_live(first, node_lo, node_hi, idx, outputs, n_nodes)[first:first + len(node_op)]
+    uses = np.bincount(operand[~dead[owner]], minlength=n_nodes)
     uses[outputs] += 1  # an output is computed as a node of its own
     inner = operand - first
     fusable = np.zeros(len(operand), dtype=bool)
     candidate = inner >= 0
     fusable[candidate] = ((node_op[inner[candidate]] == _MUL) & (arity[inner[candidate]] == 2)
                           & (uses[operand[candidate]] == 1))
-    fusable &= node_op[owner] == _ADD
+    fusable &= (node_op[owner] == _ADD) & ~dead[owner]
     absorbed = np.zeros(len(node_op), dtype=bool)
     absorbed[inner[fusable]] = True
     op = node_op.copy()
     op[np.unique(owner[fusable])] = _SOP
-    kept = np.flatnonzero(~absorbed)
+    kept = np.flatnonzero(~absorbed & ~dead)
     # the operands of the nodes kept: a pair per operand of a sum of products (the fused
     # product's two operands, or the operand and -1), the operand itself otherwise
-    at = ~absorbed[owner]
+    at = ~absorbed[owner] & ~dead[owner]
     owner, operand, inner, fusable = owner[at], operand[at], inner[at], fusable[at]
     pairs = op[owner] == _SOP
     width = np.where(pairs, 2, 1)
@@ -194,7 +198,25 @@ def _fuse(first: int, node_op: np.ndarray, node_lo: np.ndarray, node_hi: np.ndar
     per_node = np.bincount(np.searchsorted(kept, owner), weights=width,
                            minlength=len(kept)).astype(np.int64)
     hi = np.cumsum(per_node)
-    return Schedule(op[kept], hi - per_node, hi, kept + first, out)
+    row = np.arange(n_nodes, dtype=np.int64)
+    row[kept + first] = first + np.arange(len(kept))
+    out[out >= 0] = row[out[out >= 0]]
+    dst = first + np.arange(len(kept), dtype=np.int64)
+    return Schedule(op[kept], hi - per_node, hi, dst, out, row[outputs], first + len(kept))
+
+
+@numba.njit(cache=True)
+def _live(first, node_lo, node_hi, idx, outputs, n_nodes):  # pragma: no cover (compiled)
+    """Per node: does a label need it (inner node ``k`` is node ``first + k``, its operands
+    ``idx[node_lo[k]:node_hi[k]]``, node order topological)?"""
+    live = np.zeros(n_nodes, dtype=np.bool_)
+    for o in outputs:
+        live[o] = True
+    for k in range(node_lo.shape[0] - 1, -1, -1):
+        if live[first + k]:
+            for q in range(node_lo[k], node_hi[k]):
+                live[idx[q]] = True
+    return live
 
 
 def evaluate_many(jobs: Sequence[tuple[Circuit, np.ndarray]]) -> list[np.ndarray]:
@@ -259,7 +281,7 @@ class Library:
         return (cat([c.schedule.dst for c in templates], np.int64),
                 i64(node_off), cat([c.schedule.op for c in templates], np.int64), node_lo,
                 node_hi, cat([c.schedule.operands for c in templates], np.int64), i64(out_off),
-                cat([c.outputs for c in templates], np.int64),
+                cat([c.schedule.outputs for c in templates], np.int64),
                 i64([len(c.const_val) for c in templates]),
                 i64([len(c.pos_col) for c in templates]),
                 i64([len(c.neg_col) for c in templates]), self._slot_template,
@@ -267,7 +289,7 @@ class Library:
                 cat([c.const_val for _, c in self._slots], np.float64),
                 cat([c.pos_col for _, c in self._slots], np.int64),
                 cat([c.neg_col for _, c in self._slots], np.int64),
-                max([c.n_nodes for c in templates], default=1),
+                max([c.schedule.n_rows for c in templates], default=1),
                 np.array(self._cols, dtype=np.int64))
 
     def evaluate(self, weights: np.ndarray, slots, rows, out_rows, col_offsets, out: np.ndarray
@@ -288,7 +310,7 @@ class Library:
 
 #: states evaluated side by side: node values are a [nodes, _LANES] block, so each node's
 #: operation runs over the states of a group in one vectorised loop
-_LANES = 32
+_LANES = 64
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
@@ -727,7 +749,7 @@ class CompiledEngine:
         #: key -> (library generation, its circuits' (slot, output offset), from parts?): a
         #: key met again skips the circuit and part lookups
         self._plans: dict[frozenset, tuple[int, list[tuple[int, int]], bool]] = {}
-        self._parsed: dict[str, tuple[str, float, bool, bool] | None] = {}
+        self._parsed: dict[str, tuple[int, float, tuple[str, float] | None]] = {}
         self._disk = DiskCache.default() if disk_cache is True else (disk_cache or None)
         self._stats = {"states": 0, "batches": 0, "memo_hits": 0, "circuit_hits": 0,
                        "disk_hits": 0, "compilations": 0, "fallbacks": 0, "evictions": 0,
@@ -739,18 +761,17 @@ class CompiledEngine:
         """Counters: states served, memo and circuit hits, compilations, fallbacks, time."""
         return {**self._stats, "cached_circuits": len(self._circuits), "memo_size": len(self._memo)}
 
-    def _parse(self, fact: str) -> tuple[str, float, int]:
-        """(atom, probability, column): column is the atom's weight column if it is in the
-        universe, -1 for a key atom, -2 for an irrelevant one; :data:`_NOT_PLAIN` (column -3):
-        not a plain ground fact."""
+    def _parse(self, fact: str) -> tuple[int, float, tuple[str, float] | None]:
+        """(column, probability, key item): column is the atom's weight column if it is in the
+        universe, -1 for a key atom (its item: (atom, probability)), -2 for an irrelevant one;
+        :data:`_NOT_PLAIN` (column -3): not a plain ground fact."""
         parsed = parse_fact(fact)
         if parsed is not None:
             atom, prob, sig = parsed
             mentioned = self.pack.mentioned
-            if mentioned is not None and sig not in mentioned:
-                parsed = (atom, prob, -2)
-            else:
-                parsed = (atom, prob, self._columns.get(atom, -1))
+            col = -2 if mentioned is not None and sig not in mentioned else self._columns.get(
+                atom, -1)
+            parsed = (col, prob, (atom, prob) if col == -1 else None)
         if len(self._parsed) >= self.max_parsed:
             self._parsed.clear()
         parsed = self._parsed[fact] = parsed if parsed is not None else _NOT_PLAIN
@@ -906,28 +927,35 @@ class CompiledEngine:
             self._library = Library()
             self._generation += 1
         memo, parsed_get, stats = self._memo, self._parsed.get, self._stats
+        use_memo = self.max_memo > 0
+        width = max(len(self._universe), 1)
         groups: dict[frozenset, list[int]] = {}  # key -> pending states
-        pending: list[tuple[int, tuple[str, ...], int, int]] = []  # (i, memo key, cols range)
-        cols: list[int] = []  # universe columns of the pending states' facts, state after state
+        pending: list[tuple[int, Sequence[str], int, int]] = []  # (i, memo key, flat range)
+        # per universe fact of the pending states, state after state: its index in the
+        # [pending states, universe] weight matrix, and its probability
+        flat: list[int] = []
         vals: list[float] = []
-        cols_append, vals_append = cols.append, vals.append
+        flat_append, vals_append = flat.append, vals.append
         for i, facts in enumerate(batch):
-            memo_key = tuple(facts)
-            hit = memo.get(memo_key)
-            if hit is not None:
-                memo.move_to_end(memo_key)
-                out[i] = hit
-                stats["memo_hits"] += 1
-                continue
-            mark = len(cols)
+            memo_key = facts
+            if use_memo:
+                memo_key = tuple(facts)
+                hit = memo.get(memo_key)
+                if hit is not None:
+                    memo.move_to_end(memo_key)
+                    out[i] = hit
+                    stats["memo_hits"] += 1
+                    continue
+            mark = len(flat)
+            row = len(pending) * width
             key: list[tuple[str, float]] = []  # other atoms, baked into the circuit
             for fact in facts:
-                atom, p, col = parsed_get(fact) or self._parse(fact)
+                col, p, item = parsed_get(fact) or self._parse(fact)
                 if col >= 0:
-                    cols_append(col)
+                    flat_append(row + col)
                     vals_append(p)
                 elif col == -1:
-                    key.append((atom, p))
+                    key.append(item)
                 elif col == -3:  # not a plain ground fact
                     break
                 # col == -2: the predicate occurs nowhere in the pack, it cannot matter
@@ -935,23 +963,28 @@ class CompiledEngine:
                 if len(key) > 1 and len(dict(key)) < len(key):
                     key = list(_noisy_or(key).items())
                 groups.setdefault(frozenset(key), []).append(len(pending))
-                pending.append((i, memo_key, mark, len(cols)))
+                pending.append((i, memo_key, mark, len(flat)))
                 continue
-            del cols[mark:], vals[mark:]
+            del flat[mark:], vals[mark:]
             out[i] = self._reference.query(facts)
             stats["fallbacks"] += 1
             self._remember(memo_key, out[i])
-        weights = self._weight_matrix(pending, cols, vals)
-        entries: tuple[list[int], list[int], list[int]] = ([], [], [])  # slot, state, offset
+        weights = self._weight_matrix(len(pending), width, flat, vals, pending)
+        # the interpreter's entries: per pending state and circuit, its slot and the offset of
+        # its output columns
+        e_slot: list[int] = []
+        e_state: list[int] = []
+        e_offset: list[int] = []
         all_labels = self._library.columns(tuple(range(out.shape[1])))
         jobs, job_members = [], []
         answered: list[int] = []  # pending states answered from circuits of the universe
-        plans, circuits = self._plans, self._circuits
+        plans, circuits, generation = self._plans, self._circuits, self._generation
+        hits = part_states = 0
         for key, members in groups.items():
             plan = plans.get(key)
-            if plan is not None and plan[0] == self._generation:
+            if plan is not None and plan[0] == generation:
                 # the circuits this key was answered from last time, still in the library
-                stats["circuit_hits"] += len(plan[1])
+                hits += len(plan[1])
                 if not plan[2] and key in circuits:  # recently used, as a lookup marks it
                     circuits.move_to_end(key)
             else:
@@ -969,27 +1002,29 @@ class CompiledEngine:
                     self._parts(key) if self._universe else None)
                 if parts is None:  # past the limits: smaller circuits, then the reference
                     seen = [(pending[r][0], pending[r][1],
-                             {c: weights[r, c] for c in cols[pending[r][2]:pending[r][3]]})
-                            for r in members]
+                             {f - r * width: weights.flat[f]
+                              for f in flat[pending[r][2]:pending[r][3]]}) for r in members]
                     self._seen_jobs(key, seen, out, jobs, job_members)
                     continue
                 placed = [(self._slot(part), all_labels if label_cols is None
                            else self._library.columns(label_cols)) for label_cols, part in parts]
                 if len(plans) >= self.max_circuits:  # (bounded like the circuit cache)
                     plans.clear()
-                plan = plans[key] = (self._generation, placed, circuit is None)
+                plan = plans[key] = (generation, placed, circuit is None)
             if plan[2]:
-                stats["part_states"] += len(members)
+                part_states += len(members)
             for slot, offset in plan[1]:
-                entries[0].extend([slot] * len(members))
-                entries[1].extend(members)
-                entries[2].extend([offset] * len(members))
-            answered.extend(members)
+                e_slot += [slot] * len(members)
+                e_state += members
+                e_offset += [offset] * len(members)
+            answered += members
+        stats["circuit_hits"] += hits
+        stats["part_states"] += part_states
         t0 = time.perf_counter()
-        if entries[0]:
-            states = np.array(entries[1], dtype=np.int64)
-            out_rows = np.array([i for i, *_ in pending], dtype=np.int64)[states]
-            self._library.evaluate(weights, entries[0], states, out_rows, entries[2], out)
+        if e_slot:
+            states = np.array(e_state, dtype=np.int64)
+            out_rows = np.array([state[0] for state in pending], dtype=np.int64)[states]
+            self._library.evaluate(weights, e_slot, states, out_rows, e_offset, out)
         if self.max_memo > 0:  # (no call per state when the memo is off)
             for r in answered:
                 i, memo_key = pending[r][:2]
@@ -1003,20 +1038,22 @@ class CompiledEngine:
         stats["batches"] += 1
         return out
 
-    def _weight_matrix(self, pending, cols: list[int], vals: list[float]) -> np.ndarray:
-        """``[pending states, universe]`` weights: absent atoms 0, an atom asserted twice in one
-        state two independent facts (P = 1 - prod(1 - p), in fact order)."""
-        weights = np.zeros((len(pending), max(len(self._universe), 1)))
-        if not cols:
+    @staticmethod
+    def _weight_matrix(rows: int, width: int, flat: list[int], vals: list[float],
+                       pending) -> np.ndarray:
+        """``[rows, width]`` weights, ``vals`` at the ``flat`` indices: absent atoms 0, an atom
+        asserted twice in one state two independent facts (P = 1 - prod(1 - p), in fact
+        order; ``pending``: each state's range of ``flat``)."""
+        weights = np.zeros((rows, width))
+        if not flat:
             return weights
-        rows = np.repeat(np.arange(len(pending)), [end - mark for _, _, mark, end in pending])
-        flat = rows * weights.shape[1] + np.array(cols)
-        if len(np.unique(flat)) == len(flat):
-            weights.flat[flat] = vals
+        index = np.array(flat, dtype=np.int64)
+        if np.bincount(index, minlength=weights.size).max() == 1:
+            weights.flat[index] = vals
             return weights
-        for r, (_, _, mark, end) in enumerate(pending):
-            entries = _noisy_or(zip(cols[mark:end], vals[mark:end]))
-            weights[r, list(entries)] = list(entries.values())
+        for _, _, mark, end in pending:
+            entries = _noisy_or(zip(flat[mark:end], vals[mark:end]))
+            weights.flat[list(entries)] = list(entries.values())
         return weights
 
     def _slot(self, circuit: Circuit) -> int:
