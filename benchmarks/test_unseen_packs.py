@@ -2,8 +2,9 @@
 declared input atoms, a key, negation (benchmarks/packs/). Per pack: the first batch's time
 (compilations included); distinct states/s at batch 64 on *fresh* states (drawn after the
 warm-up, none seen before, as training meets them) with the answer memo off, the median of
-three passes; the reference engine's states/s; and the engine's counters (compilations, limits
-hit, fallbacks). Measures only; the compiled engine's exactness is tests/test_oracle.py's."""
+three passes, wall-clock and in this process's CPU time (which a busy machine inflates less);
+the reference engine's states/s; and the engine's counters (compilations, limits hit,
+fallbacks). Measures only; the compiled engine's exactness is tests/test_oracle.py's."""
 
 from __future__ import annotations
 
@@ -65,12 +66,13 @@ def test_unseen_pack_rates(benchmark, pack):
         oracle.query_batch(states[:n])  # the warm-up: the circuits of every key these states have
         oracle.engine.max_memo = 0  # then every fresh state through a circuit
         batches = [fresh[i:i + 64] for i in range(0, n, 64)]
-        rates = []
+        rates, cpu_rates = [], []
         for _ in range(PASSES):  # (with the memo off, every pass is the same work)
-            t0 = time.perf_counter()
+            t0, c0 = time.perf_counter(), time.process_time()
             for batch in batches:
                 oracle.query_batch(batch)
             rates.append(n / (time.perf_counter() - t0))
+            cpu_rates.append(n / max(time.process_time() - c0, 1e-9))
         warm = float(np.median(rates))
         # the reference engine on fresh states too (on all of them where the compiled engine
         # answered them from the reference: the same states, side by side)
@@ -82,6 +84,7 @@ def test_unseen_pack_rates(benchmark, pack):
         ref = len(ref_states) / (time.perf_counter() - t0)
         stats = oracle.stats()
         return {"first batch s": first, "fresh distinct states/s (batch 64)": warm,
+                "the same, CPU time": float(np.median(cpu_rates)),
                 "reference states/s": ref, "compiled / reference": warm / ref,
                 **{k: float(stats[k]) for k in ("compilations", "limit_exceeded", "fallbacks",
                                                 "part_states", "cached_circuits")}}
