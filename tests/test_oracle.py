@@ -181,6 +181,22 @@ def test_fused_sums_of_products_keep_every_rounding():
     assert np.array_equal(circuit.evaluate(weights), _node_by_node(circuit, weights))
 
 
+def test_nodes_no_label_needs_are_not_computed():
+    """A traced node that no label reads (ProbLog's evaluation leaves some) gets no row and no
+    pass of the interpreter; the label's answer is unchanged."""
+    from dio_bench.oracle.compiled import _ADD, _MUL, Circuit
+
+    i64 = lambda x: np.array(x, dtype=np.int64)  # noqa: E731
+    # leaves a, b (nodes 0, 1); node 2 = a * b (the label); node 3 = a + b (read by nothing)
+    circuit = Circuit(params={"a": 0, "b": 1}, n_nodes=4, const_val=np.zeros(0),
+                      pos_col=i64([0, 1]), neg_col=i64([]), level_op=i64([_MUL, _ADD]),
+                      bounds=i64([2, 3, 4]), idx=i64([0, 1, 0, 1]), ib=i64([0, 2, 4]),
+                      starts=i64([0, 0]), outputs=i64([2]))
+    assert list(circuit.schedule.op) == [_MUL] and circuit.schedule.n_rows == 3
+    weights = np.array([[0.3, 0.7], [1.0, 0.0]])
+    assert np.array_equal(circuit.evaluate(weights), _node_by_node(circuit, weights))
+
+
 def test_disk_cache_round_trip(tmp_path):
     from dio_bench.oracle.compiled import DiskCache
 

@@ -91,8 +91,8 @@ class Circuit:
     ``bounds[k]:bounds[k+1]`` with operation ``level_op[k]`` from the operand nodes
     ``idx[ib[k]:ib[k+1]]``, its ``j``-th node taking operands from ``starts[bounds[k] + j]`` on.
     So node order is topological. ``schedule`` (derived, not stored) is what the interpreter
-    (:class:`Library`) computes, in that order: the inner nodes, with each product that one
-    sum alone uses computed inside that sum (:func:`_fuse`).
+    (:class:`Library`) computes, in that order: the inner nodes that a label needs, with each
+    product that one sum alone uses computed inside that sum (:func:`_fuse`).
     """
 
     params: dict[str, int]          # canonical atom text -> weight column
@@ -146,7 +146,10 @@ class Circuit:
 
 class Schedule(NamedTuple):
     """What the interpreter computes of a circuit, in order: node ``k`` of the schedule is
-    circuit node ``dst[k]``, operation ``op[k]`` over ``operands[lo[k]:hi[k]]``."""
+    value row ``dst[k]``, operation ``op[k]`` over the rows ``operands[lo[k]:hi[k]]``; the
+    labels are rows ``outputs``. Rows are the circuit's leaves (their node numbers), then the
+    nodes computed, in schedule order: ``n_rows`` in all, as a fused product or a node no
+    label needs has none."""
 
     op: np.ndarray
     lo: np.ndarray
