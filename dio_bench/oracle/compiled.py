@@ -201,6 +201,8 @@ def _fuse(first: int, node_op: np.ndarray, node_lo: np.ndarray, node_hi: np.ndar
     per_node = np.bincount(np.searchsorted(kept, owner), weights=width,
                            minlength=len(kept)).astype(np.int64)
     hi = np.cumsum(per_node)
+    # rows: the leaves keep their numbers, the nodes computed are numbered in schedule order,
+    # so the interpreter's block of values has no row for a fused product or a dead node
     row = np.arange(n_nodes, dtype=np.int64)
     row[kept + first] = first + np.arange(len(kept))
     out[out >= 0] = row[out[out >= 0]]
@@ -311,8 +313,9 @@ class Library:
                    i64(out_rows), i64(col_offsets), order, out)
 
 
-#: states evaluated side by side: node values are a [nodes, _LANES] block, so each node's
-#: operation runs over the states of a group in one vectorised loop
+#: states evaluated side by side: node values are a [rows, _LANES] block, so each node's
+#: operation runs over the states of a group in one vectorised loop (64: the fastest of 8 to
+#: 128 on movers_jam.pl's 5,912-row circuit, docs/performance.md)
 _LANES = 64
 
 
