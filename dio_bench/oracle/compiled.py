@@ -283,9 +283,12 @@ class Library:
         for _, c in self._slots:
             for k, a in (("const", c.const_val), ("pos", c.pos_col), ("neg", c.neg_col)):
                 slot_off[k].append(slot_off[k][-1] + len(a))
+        max_rows = max([c.schedule.n_rows for c in templates], default=1)
+        operands = cat([c.schedule.operands for c in templates], np.int64)
+        operands[operands < 0] = max_rows  # the interpreter's row of ones
         return (cat([c.schedule.dst for c in templates], np.int64),
                 i64(node_off), cat([c.schedule.op for c in templates], np.int64), node_lo,
-                node_hi, cat([c.schedule.operands for c in templates], np.int64), i64(out_off),
+                node_hi, operands, i64(out_off),
                 cat([c.schedule.outputs for c in templates], np.int64),
                 i64([len(c.const_val) for c in templates]),
                 i64([len(c.pos_col) for c in templates]),
@@ -294,7 +297,7 @@ class Library:
                 cat([c.const_val for _, c in self._slots], np.float64),
                 cat([c.pos_col for _, c in self._slots], np.int64),
                 cat([c.neg_col for _, c in self._slots], np.int64),
-                max([c.schedule.n_rows for c in templates], default=1),
+                max_rows,
                 np.array(self._cols, dtype=np.int64))
 
     def evaluate(self, weights: np.ndarray, slots, rows, out_rows, col_offsets, out: np.ndarray
@@ -329,8 +332,10 @@ def _interpret(dst, t_node_off, node_op, node_lo, node_hi, idx, t_out_off, outpu
     structure's :func:`_fuse` schedule, topological; ``dst``: the node each computes), each
     node computed for all of them. Each state's n-ary sums and products accumulate left to
     right, as one state alone would (IEEE division: 0/0 is nan; no fused multiply-add), so an
-    answer does not depend on the batch."""
-    v = np.empty((max_nodes, _LANES))
+    answer does not depend on the batch. Rows ``0 .. max_nodes - 1`` hold node values, row
+    ``max_nodes`` ones (what a plain term of a sum of products is multiplied by)."""
+    v = np.empty((max_nodes + 1, _LANES))
+    v[max_nodes, :] = 1.0
     acc = np.empty(_LANES)
     n_entries = order.shape[0]
     i = 0
@@ -355,22 +360,21 @@ def _interpret(dst, t_node_off, node_op, node_lo, node_hi, idx, t_out_off, outpu
             lo, hi, op = node_lo[u], node_hi[u], node_op[u]
             d = dst[u]
             s = idx[lo]
-            if op == 4:  # _SOP: operand pairs (a, b) add a * b, (a, -1) adds a
+            if op == 4:  # _SOP: operand pairs (a, b) add a * b; a plain term (a, ones) adds
+                # a * 1.0, which is a exactly, so the loop has no branch
                 s2 = idx[lo + 1]
-                if s2 < 0:
+                for b in range(m):
+                    acc[b] = v[s, b] * v[s2, b]
+                q = lo + 2
+                while q + 4 <= hi:  # two terms a pass (acc read and written once), in order
+                    s, s2, s3, s4 = idx[q], idx[q + 1], idx[q + 2], idx[q + 3]
                     for b in range(m):
-                        acc[b] = v[s, b]
-                else:
-                    for b in range(m):
-                        acc[b] = v[s, b] * v[s2, b]
-                for q in range(lo + 2, hi, 2):
+                        acc[b] = (acc[b] + v[s, b] * v[s2, b]) + v[s3, b] * v[s4, b]
+                    q += 4
+                if q < hi:
                     s, s2 = idx[q], idx[q + 1]
-                    if s2 < 0:
-                        for b in range(m):
-                            acc[b] = acc[b] + v[s, b]
-                    else:
-                        for b in range(m):
-                            acc[b] = acc[b] + v[s, b] * v[s2, b]
+                    for b in range(m):
+                        acc[b] = acc[b] + v[s, b] * v[s2, b]
                 for b in range(m):
                     v[d, b] = acc[b]
             elif hi - lo == 2 and op < 2:  # a binary sum or product (most nodes): one pass
