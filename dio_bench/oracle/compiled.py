@@ -145,16 +145,14 @@ class Circuit:
 
 
 class Schedule(NamedTuple):
-    """What the interpreter computes of a circuit, in order: node ``k`` of the schedule is
-    value row ``dst[k]``, operation ``op[k]`` over the rows ``operands[lo[k]:hi[k]]``; the
-    labels are rows ``outputs``. Rows are the circuit's leaves (their node numbers), then the
-    nodes computed, in schedule order: ``n_rows`` in all, as a fused product or a node no
-    label needs has none."""
+    """What the interpreter computes of a circuit, in order: node ``k`` of the schedule is value
+    row ``first + k`` (``first``: the circuit's leaves, rows by their node numbers), operation
+    ``op[k]`` over the rows ``operands[lo[k]:hi[k]]``; the labels are rows ``outputs``;
+    ``n_rows`` in all, as a fused product or a node no label needs has none."""
 
     op: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
-    dst: np.ndarray
     operands: np.ndarray
     outputs: np.ndarray
     n_rows: int
@@ -172,14 +170,16 @@ def _fuse(first: int, node_op: np.ndarray, node_lo: np.ndarray, node_hi: np.ndar
     owner = np.repeat(np.arange(len(node_op)), arity)  # per operand position: its node
     operand = idx[:node_hi[-1]] if len(node_op) else idx[:0]  # (node order: contiguous)
     dead = ~_live(first, node_lo, node_hi, idx, outputs, n_nodes)[first:first + len(node_op)]
-    uses = np.bincount(operand[~dead[owner]], minlength=n_nodes)
+    live = ~dead[owner]
+    owner, operand = owner[live], operand[live]  # the operands of the nodes a label needs
+    uses = np.bincount(operand, minlength=n_nodes)
     uses[outputs] += 1  # an output is computed as a node of its own
     inner = operand - first
     fusable = np.zeros(len(operand), dtype=bool)
     candidate = inner >= 0
     fusable[candidate] = ((node_op[inner[candidate]] == _MUL) & (arity[inner[candidate]] == 2)
                           & (uses[operand[candidate]] == 1))
-    fusable &= (node_op[owner] == _ADD) & ~dead[owner]
+    fusable &= node_op[owner] == _ADD
     absorbed = np.zeros(len(node_op), dtype=bool)
     absorbed[inner[fusable]] = True
     op = node_op.copy()
@@ -187,7 +187,7 @@ def _fuse(first: int, node_op: np.ndarray, node_lo: np.ndarray, node_hi: np.ndar
     kept = np.flatnonzero(~absorbed & ~dead)
     # the operands of the nodes kept: a pair per operand of a sum of products (the fused
     # product's two operands, or the operand and -1), the operand itself otherwise
-    at = ~absorbed[owner] & ~dead[owner]
+    at = ~absorbed[owner]
     owner, operand, inner, fusable = owner[at], operand[at], inner[at], fusable[at]
     pairs = op[owner] == _SOP
     width = np.where(pairs, 2, 1)
@@ -206,8 +206,7 @@ def _fuse(first: int, node_op: np.ndarray, node_lo: np.ndarray, node_hi: np.ndar
     row = np.arange(n_nodes, dtype=np.int64)
     row[kept + first] = first + np.arange(len(kept))
     out[out >= 0] = row[out[out >= 0]]
-    dst = first + np.arange(len(kept), dtype=np.int64)
-    return Schedule(op[kept], hi - per_node, hi, dst, out, row[outputs], first + len(kept))
+    return Schedule(op[kept], hi - per_node, hi, out, row[outputs], first + len(kept))
 
 
 @numba.njit(cache=True)
@@ -286,8 +285,7 @@ class Library:
         max_rows = max([c.schedule.n_rows for c in templates], default=1)
         operands = cat([c.schedule.operands for c in templates], np.int64)
         operands[operands < 0] = max_rows  # the interpreter's row of ones
-        return (cat([c.schedule.dst for c in templates], np.int64),
-                i64(node_off), cat([c.schedule.op for c in templates], np.int64), node_lo,
+        return (i64(node_off), cat([c.schedule.op for c in templates], np.int64), node_lo,
                 node_hi, operands, i64(out_off),
                 cat([c.schedule.outputs for c in templates], np.int64),
                 i64([len(c.const_val) for c in templates]),
@@ -323,19 +321,19 @@ _LANES = 64
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _interpret(dst, t_node_off, node_op, node_lo, node_hi, idx, t_out_off, outputs,
+def _interpret(t_node_off, node_op, node_lo, node_hi, idx, t_out_off, outputs,
                t_const, t_pos, t_neg, s_template, s_const, s_pos, s_neg, const, pos, neg,
-               max_nodes, cols, weights, e_slot, e_row, e_out_row, e_cols, order,
+               max_rows, cols, weights, e_slot, e_row, e_out_row, e_cols, order,
                out):  # pragma: no cover (compiled; its Python is never run)
     """The circuit interpreter. Entries in ``order`` (grouped by circuit structure) are taken
     up to ``_LANES`` of one structure at a time; node by node in the schedule's order (each
-    structure's :func:`_fuse` schedule, topological; ``dst``: the node each computes), each
+    structure's :func:`_fuse` schedule, topological: its ``k``-th node is row leaves + k), each
     node computed for all of them. Each state's n-ary sums and products accumulate left to
     right, as one state alone would (IEEE division: 0/0 is nan; no fused multiply-add), so an
-    answer does not depend on the batch. Rows ``0 .. max_nodes - 1`` hold node values, row
-    ``max_nodes`` ones (what a plain term of a sum of products is multiplied by)."""
-    v = np.empty((max_nodes + 1, _LANES))
-    v[max_nodes, :] = 1.0
+    answer does not depend on the batch. Rows ``0 .. max_rows - 1`` hold node values, row
+    ``max_rows`` ones (what a plain term of a sum of products is multiplied by)."""
+    v = np.empty((max_rows + 1, _LANES))
+    v[max_rows, :] = 1.0
     acc = np.empty(_LANES)
     n_entries = order.shape[0]
     i = 0
@@ -346,6 +344,7 @@ def _interpret(dst, t_node_off, node_op, node_lo, node_hi, idx, t_out_off, outpu
             j += 1
         m = j - i
         nc, npos, nneg = t_const[t], t_pos[t], t_neg[t]
+        base = nc + npos + nneg - t_node_off[t]  # schedule node u computes row base + u
         for b in range(m):
             e = order[i + b]
             g, r = e_slot[e], e_row[e]
@@ -358,7 +357,7 @@ def _interpret(dst, t_node_off, node_op, node_lo, node_hi, idx, t_out_off, outpu
                 v[nc + npos + a, b] = 1.0 - weights[r, neg[n0 + a]]
         for u in range(t_node_off[t], t_node_off[t + 1]):
             lo, hi, op = node_lo[u], node_hi[u], node_op[u]
-            d = dst[u]
+            d = base + u
             s = idx[lo]
             if op == 4:  # _SOP: operand pairs (a, b) add a * b; a plain term (a, ones) adds
                 # a * 1.0, which is a exactly, so the loop has no branch
@@ -1035,7 +1034,7 @@ class CompiledEngine:
             states = np.array(e_state, dtype=np.int64)
             out_rows = np.array([state[0] for state in pending], dtype=np.int64)[states]
             self._library.evaluate(weights, e_slot, states, out_rows, e_offset, out)
-        if self.max_memo > 0:  # (no call per state when the memo is off)
+        if use_memo:  # (no call per state when the memo is off)
             for r in answered:
                 i, memo_key = pending[r][:2]
                 self._remember(memo_key, out[i])
