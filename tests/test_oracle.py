@@ -197,6 +197,40 @@ def test_nodes_no_label_needs_are_not_computed():
     assert np.array_equal(circuit.evaluate(weights), _node_by_node(circuit, weights))
 
 
+def test_a_product_only_sums_use_is_computed_inside_each():
+    """A binary product read only by sums (two here) gets no row and no pass: each sum
+    computes it as one of its terms, and the answers are the bits of node by node."""
+    from dio_bench.oracle.compiled import _ADD, _MUL, Circuit
+
+    i64 = lambda x: np.array(x, dtype=np.int64)  # noqa: E731
+    # leaves a, b, c (nodes 0-2); node 3 = a * b; the labels (a * b) + c and (a * b) + a
+    circuit = Circuit(params={"a": 0, "b": 1, "c": 2}, n_nodes=6, const_val=np.zeros(0),
+                      pos_col=i64([0, 1, 2]), neg_col=i64([]), level_op=i64([_MUL, _ADD]),
+                      bounds=i64([3, 4, 6]), idx=i64([0, 1, 3, 2, 3, 0]), ib=i64([0, 2, 6]),
+                      starts=i64([0, 0, 2]), outputs=i64([4, 5]))
+    assert list(circuit.schedule.op) == [_SOP, _SOP] and circuit.schedule.n_rows == 5
+    weights = np.random.default_rng(1).random((7, 3))
+    assert np.array_equal(circuit.evaluate(weights), _node_by_node(circuit, weights))
+
+
+def test_rows_are_reused_and_no_node_writes_its_operand():
+    """The interpreter's rows are reused once their value is read for the last time (fewer rows
+    than leaves and nodes), no node writes a leaf's row or one of its operands' (a sum of
+    products adds into its own row), and the answers stay those of node by node."""
+    pack = RulePack.from_string(THREATS + "dio_label(jam, -1).\n"
+                                "jam :- move(O, D), move(O2, D), O < O2.\n")
+    circuit = compile_circuit(pack, sorted(pack.inputs), coins=True)
+    schedule = circuit.schedule
+    leaves = len(circuit.const_val) + len(circuit.pos_col) + len(circuit.neg_col)
+    assert schedule.n_rows < leaves + len(schedule.op)
+    for k in range(len(schedule.op)):
+        assert schedule.dst[k] >= leaves
+        assert schedule.dst[k] not in schedule.operands[schedule.lo[k]:schedule.hi[k]]
+    rng = np.random.default_rng(2)
+    weights = rng.random((30, len(circuit.params)))
+    assert np.array_equal(circuit.evaluate(weights), _node_by_node(circuit, weights))
+
+
 def test_disk_cache_round_trip(tmp_path):
     from dio_bench.oracle.compiled import DiskCache
 

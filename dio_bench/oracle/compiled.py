@@ -20,10 +20,11 @@ states need, whatever their number: a batch whose states have many keys costs wh
 cost, not a numpy call per circuit level. The states of one circuit structure are computed
 side by side (each node's operation one vectorised loop over up to 64 states); each state's
 sums and products still accumulate left to right, so an answer does not depend on which other
-states share its batch. A product that only one sum uses is computed inside that sum (a sum of
+states share its batch. A product that only sums use is computed inside each of them (a sum of
 products, most of an SDD's circuit), with the same roundings in the same order: the answers
-are the same bits as the circuit's node by node. A key met again reuses the circuits it was
-answered from (its *plan*), without looking them up.
+are the same bits as the circuit's node by node. Nodes are computed depth first and their
+rows reused, so the block of values stays in the cache. A key met again reuses the circuits
+it was answered from (its *plan*), without looking them up.
 
 Every compilation runs in a bounded worker process (:mod:`dio_bench.oracle.bounded`: a time
 and a memory limit, in any thread). Past a limit the engine falls back, exactly, first to one
@@ -91,8 +92,8 @@ class Circuit:
     ``bounds[k]:bounds[k+1]`` with operation ``level_op[k]`` from the operand nodes
     ``idx[ib[k]:ib[k+1]]``, its ``j``-th node taking operands from ``starts[bounds[k] + j]`` on.
     So node order is topological. ``schedule`` (derived, not stored) is what the interpreter
-    (:class:`Library`) computes, in that order: the inner nodes that a label needs, with each
-    product that one sum alone uses computed inside that sum (:func:`_fuse`).
+    (:class:`Library`) computes: the inner nodes that a label needs, depth first, with each
+    product that only sums use computed inside each of them (:func:`_fuse`).
     """
 
     params: dict[str, int]          # canonical atom text -> weight column
@@ -145,41 +146,49 @@ class Circuit:
 
 
 class Schedule(NamedTuple):
-    """What the interpreter computes of a circuit, in order: node ``k`` of the schedule is value
-    row ``first + k`` (``first``: the circuit's leaves, rows by their node numbers), operation
-    ``op[k]`` over the rows ``operands[lo[k]:hi[k]]``; the labels are rows ``outputs``;
-    ``n_rows`` in all, as a fused product or a node no label needs has none."""
+    """What the interpreter computes of a circuit, in order: node ``k`` of the schedule writes
+    value row ``dst[k]``, operation ``op[k]`` over the rows ``operands[lo[k]:hi[k]]``; the
+    labels are rows ``outputs``. The leaves keep rows ``0 .. leaves - 1`` (their node numbers);
+    a node's row is reused once its last reader is computed, and is never one of its own
+    operands. ``n_rows`` in all: a fused product or a node no label needs has none."""
 
     op: np.ndarray
     lo: np.ndarray
     hi: np.ndarray
     operands: np.ndarray
     outputs: np.ndarray
+    dst: np.ndarray
     n_rows: int
 
 
 def _fuse(first: int, node_op: np.ndarray, node_lo: np.ndarray, node_hi: np.ndarray,
           idx: np.ndarray, outputs: np.ndarray, n_nodes: int) -> Schedule:
     """The interpreter's schedule of a circuit: per node computed, its operation, operand
-    range and destination node, and the operands. A binary product used only by one sum is
-    computed inside that sum (a *sum of products*, :data:`_SOP`: operands in pairs, the
+    range and destination row, and the operands. A binary product that only sums use is
+    computed inside each of them (a *sum of products*, :data:`_SOP`: operands in pairs, the
     second -1 for a plain term), with the same roundings in the same order: an SDD's
     circuit is mostly such sums, and each fused product saves a node's pass over the states.
-    A node no label needs (ProbLog's evaluation traces some) is not computed."""
+    A node no label needs (ProbLog's evaluation traces some) is not computed. The nodes are
+    computed depth first (:func:`_depth_first`), and a row is reused once its value is read
+    for the last time (:func:`_reuse_rows`): the interpreter's block of values stays small
+    enough for the processor's cache."""
     arity = node_hi - node_lo
     owner = np.repeat(np.arange(len(node_op)), arity)  # per operand position: its node
     operand = idx[:node_hi[-1]] if len(node_op) else idx[:0]  # (node order: contiguous)
     dead = ~_live(first, node_lo, node_hi, idx, outputs, n_nodes)[first:first + len(node_op)]
     live = ~dead[owner]
     owner, operand = owner[live], operand[live]  # the operands of the nodes a label needs
-    uses = np.bincount(operand, minlength=n_nodes)
-    uses[outputs] += 1  # an output is computed as a node of its own
+    in_sum = node_op[owner] == _ADD
+    # a product's uses other than as a term of a sum (an output is computed as a node of its
+    # own): with none, it is computed inside every sum that uses it, and needs no row
+    other_uses = np.bincount(operand[~in_sum], minlength=n_nodes)
+    other_uses[outputs] += 1
     inner = operand - first
     fusable = np.zeros(len(operand), dtype=bool)
     candidate = inner >= 0
     fusable[candidate] = ((node_op[inner[candidate]] == _MUL) & (arity[inner[candidate]] == 2)
-                          & (uses[operand[candidate]] == 1))
-    fusable &= node_op[owner] == _ADD
+                          & (other_uses[operand[candidate]] == 0))
+    fusable &= in_sum
     absorbed = np.zeros(len(node_op), dtype=bool)
     absorbed[inner[fusable]] = True
     op = node_op.copy()
@@ -201,12 +210,117 @@ def _fuse(first: int, node_op: np.ndarray, node_lo: np.ndarray, node_hi: np.ndar
     per_node = np.bincount(np.searchsorted(kept, owner), weights=width,
                            minlength=len(kept)).astype(np.int64)
     hi = np.cumsum(per_node)
-    # rows: the leaves keep their numbers, the nodes computed are numbered in schedule order,
-    # so the interpreter's block of values has no row for a fused product or a dead node
-    row = np.arange(n_nodes, dtype=np.int64)
-    row[kept + first] = first + np.arange(len(kept))
-    out[out >= 0] = row[out[out >= 0]]
-    return Schedule(op[kept], hi - per_node, hi, out, row[outputs], first + len(kept))
+    # the nodes computed, numbered first + k in this (level) order; then depth first
+    number = np.arange(n_nodes, dtype=np.int64)
+    number[kept + first] = first + np.arange(len(kept))
+    out[out >= 0] = number[out[out >= 0]]
+    op, lo, outputs = op[kept], hi - per_node, number[outputs]
+    order = _depth_first(first, lo, hi, out, outputs)
+    position = np.empty(len(order), dtype=np.int64)
+    position[order] = np.arange(len(order))
+    arity = (hi - lo)[order]
+    hi = np.cumsum(arity)
+    out = out[np.repeat(lo[order] - (hi - arity), arity) + np.arange(len(out))]
+    lo = hi - arity
+    for rows in (out, outputs):  # the nodes renumbered in the new order
+        inner = rows >= first
+        rows[inner] = first + position[rows[inner] - first]
+    dst = np.empty(len(order), dtype=np.int64)
+    n_rows = _reuse_rows(first, lo, hi, out, outputs, dst)
+    return Schedule(op[order], lo, hi, out, outputs, dst, n_rows)
+
+
+@numba.njit(cache=True)
+def _depth_first(first, lo, hi, operands, outputs):  # pragma: no cover (compiled)
+    """An order of a schedule's nodes (node ``k``: row ``first + k``, in topological order)
+    that keeps few values alive at a time: depth first from the outputs, each node's operands
+    the most demanding first (Sethi and Ullman's rule; on a circuit whose nodes are shared, a
+    heuristic). Topological too; a node no output reaches (none, in a schedule) goes last."""
+    n = lo.shape[0]
+    need = np.ones(n, dtype=np.int64)  # about how many values computing a node keeps alive
+    kid_lo = np.zeros(n + 1, dtype=np.int64)
+    kids = np.empty(operands.shape[0], dtype=np.int64)
+    m = 0
+    for k in range(n):
+        start = m
+        for q in range(lo[k], hi[k]):
+            if operands[q] >= first:
+                kids[m] = operands[q] - first
+                m += 1
+        seg = kids[start:m].copy()
+        kids[start:m] = seg[np.argsort(-need[seg], kind="mergesort")]
+        for i in range(m - start):
+            need[k] = max(need[k], need[kids[start + i]] + i)
+        kid_lo[k + 1] = m
+    seen = np.zeros(n, dtype=np.bool_)
+    order = np.empty(n, dtype=np.int64)
+    count = 0
+    stack = np.empty(n, dtype=np.int64)  # nodes, and the next operand of each
+    at = np.empty(n, dtype=np.int64)
+    for o in outputs:
+        if o < first or seen[o - first]:
+            continue
+        top = 0
+        stack[0], at[0] = o - first, kid_lo[o - first]
+        seen[o - first] = True
+        while top >= 0:
+            k, q = stack[top], at[top]
+            if q < kid_lo[k + 1]:
+                at[top] = q + 1
+                c = kids[q]
+                if not seen[c]:
+                    seen[c] = True
+                    top += 1
+                    stack[top], at[top] = c, kid_lo[c]
+            else:
+                order[count] = k
+                count += 1
+                top -= 1
+    for k in range(n):
+        if not seen[k]:
+            order[count] = k
+            count += 1
+    return order
+
+
+@numba.njit(cache=True)
+def _reuse_rows(first, lo, hi, operands, outputs, dst):  # pragma: no cover (compiled)
+    """Rows for a schedule's nodes (node ``k``: row ``first + k`` in ``operands`` and
+    ``outputs``, rewritten in place): a node's row is freed once its last reader is computed,
+    and reused (the most recently freed first, still in the cache). A node's row is taken
+    before its operands' rows are freed, so it is none of them; an output's is never freed.
+    Fills ``dst`` (each node's row); returns the number of rows."""
+    n = lo.shape[0]
+    last = np.full(first + n, -1, dtype=np.int64)  # per inner row: the node that reads it last
+    for k in range(n):
+        for q in range(lo[k], hi[k]):
+            if operands[q] >= first:
+                last[operands[q]] = k
+    for o in outputs:
+        last[o] = n
+    row = np.arange(first + n)
+    free = np.empty(n + 1, dtype=np.int64)
+    n_free = 0
+    top = first
+    for k in range(n):
+        if n_free > 0:
+            n_free -= 1
+            dst[k] = free[n_free]
+        else:
+            dst[k] = top
+            top += 1
+        for q in range(lo[k], hi[k]):
+            r = operands[q]
+            if r >= 0:
+                operands[q] = row[r]
+                if r >= first and last[r] == k:
+                    last[r] = -2  # (freed once, if read twice)
+                    free[n_free] = row[r]
+                    n_free += 1
+        row[first + k] = dst[k]
+    for i in range(outputs.shape[0]):
+        outputs[i] = row[outputs[i]]
+    return top
 
 
 @numba.njit(cache=True)
@@ -286,7 +400,7 @@ class Library:
         operands = cat([c.schedule.operands for c in templates], np.int64)
         operands[operands < 0] = max_rows  # the interpreter's row of ones
         return (i64(node_off), cat([c.schedule.op for c in templates], np.int64), node_lo,
-                node_hi, operands, i64(out_off),
+                node_hi, cat([c.schedule.dst for c in templates], np.int64), operands, i64(out_off),
                 cat([c.schedule.outputs for c in templates], np.int64),
                 i64([len(c.const_val) for c in templates]),
                 i64([len(c.pos_col) for c in templates]),
@@ -321,20 +435,20 @@ _LANES = 64
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _interpret(t_node_off, node_op, node_lo, node_hi, idx, t_out_off, outputs,
+def _interpret(t_node_off, node_op, node_lo, node_hi, node_dst, idx, t_out_off, outputs,
                t_const, t_pos, t_neg, s_template, s_const, s_pos, s_neg, const, pos, neg,
                max_rows, cols, weights, e_slot, e_row, e_out_row, e_cols, order,
                out):  # pragma: no cover (compiled; its Python is never run)
     """The circuit interpreter. Entries in ``order`` (grouped by circuit structure) are taken
     up to ``_LANES`` of one structure at a time; node by node in the schedule's order (each
-    structure's :func:`_fuse` schedule, topological: its ``k``-th node is row leaves + k), each
-    node computed for all of them. Each state's n-ary sums and products accumulate left to
-    right, as one state alone would (IEEE division: 0/0 is nan; no fused multiply-add), so an
-    answer does not depend on the batch. Rows ``0 .. max_rows - 1`` hold node values, row
-    ``max_rows`` ones (what a plain term of a sum of products is multiplied by)."""
+    structure's :func:`_fuse` schedule, topological: node ``u`` writes row ``node_dst[u]``,
+    none of its operands), each node computed for all of them. Each state's n-ary sums and
+    products accumulate left to right, as one state alone would (IEEE division: 0/0 is nan;
+    no fused multiply-add), so an answer does not depend on the batch. Rows
+    ``0 .. max_rows - 1`` hold node values, row ``max_rows`` ones (what a plain term of a sum
+    of products is multiplied by)."""
     v = np.empty((max_rows + 1, _LANES))
     v[max_rows, :] = 1.0
-    acc = np.empty(_LANES)
     n_entries = order.shape[0]
     i = 0
     while i < n_entries:
@@ -344,7 +458,6 @@ def _interpret(t_node_off, node_op, node_lo, node_hi, idx, t_out_off, outputs,
             j += 1
         m = j - i
         nc, npos, nneg = t_const[t], t_pos[t], t_neg[t]
-        base = nc + npos + nneg - t_node_off[t]  # schedule node u computes row base + u
         for b in range(m):
             e = order[i + b]
             g, r = e_slot[e], e_row[e]
@@ -357,25 +470,45 @@ def _interpret(t_node_off, node_op, node_lo, node_hi, idx, t_out_off, outputs,
                 v[nc + npos + a, b] = 1.0 - weights[r, neg[n0 + a]]
         for u in range(t_node_off[t], t_node_off[t + 1]):
             lo, hi, op = node_lo[u], node_hi[u], node_op[u]
-            d = base + u
+            d = node_dst[u]
             s = idx[lo]
             if op == 4:  # _SOP: operand pairs (a, b) add a * b; a plain term (a, ones) adds
-                # a * 1.0, which is a exactly, so the loop has no branch
+                # a * 1.0, which is a exactly, so the loop has no branch. The terms are added
+                # left to right into the node's own row (no operand's), up to three a pass:
+                # each pass reads and writes that row once
+                n = (hi - lo) // 2
                 s2 = idx[lo + 1]
-                for b in range(m):
-                    acc[b] = v[s, b] * v[s2, b]
-                q = lo + 2
-                while q + 4 <= hi:  # two terms a pass (acc read and written once), in order
+                if n >= 3:
+                    s3, s4, s5, s6 = idx[lo + 2], idx[lo + 3], idx[lo + 4], idx[lo + 5]
+                    for b in range(m):
+                        v[d, b] = ((v[s, b] * v[s2, b] + v[s3, b] * v[s4, b])
+                                   + v[s5, b] * v[s6, b])
+                    q = lo + 6
+                elif n == 2:
+                    s3, s4 = idx[lo + 2], idx[lo + 3]
+                    for b in range(m):
+                        v[d, b] = v[s, b] * v[s2, b] + v[s3, b] * v[s4, b]
+                    q = lo + 4
+                else:
+                    for b in range(m):
+                        v[d, b] = v[s, b] * v[s2, b]
+                    q = lo + 2
+                while q + 6 <= hi:
+                    s, s2, s3, s4, s5, s6 = (idx[q], idx[q + 1], idx[q + 2], idx[q + 3],
+                                             idx[q + 4], idx[q + 5])
+                    for b in range(m):
+                        v[d, b] = (((v[d, b] + v[s, b] * v[s2, b]) + v[s3, b] * v[s4, b])
+                                   + v[s5, b] * v[s6, b])
+                    q += 6
+                if q + 4 <= hi:
                     s, s2, s3, s4 = idx[q], idx[q + 1], idx[q + 2], idx[q + 3]
                     for b in range(m):
-                        acc[b] = (acc[b] + v[s, b] * v[s2, b]) + v[s3, b] * v[s4, b]
+                        v[d, b] = (v[d, b] + v[s, b] * v[s2, b]) + v[s3, b] * v[s4, b]
                     q += 4
                 if q < hi:
                     s, s2 = idx[q], idx[q + 1]
                     for b in range(m):
-                        acc[b] = acc[b] + v[s, b] * v[s2, b]
-                for b in range(m):
-                    v[d, b] = acc[b]
+                        v[d, b] = v[d, b] + v[s, b] * v[s2, b]
             elif hi - lo == 2 and op < 2:  # a binary sum or product (most nodes): one pass
                 s2 = idx[lo + 1]
                 if op == 1:
@@ -391,21 +524,19 @@ def _interpret(t_node_off, node_op, node_lo, node_hi, idx, t_out_off, outputs,
             elif op == 3:  # _COMP
                 for b in range(m):
                     v[d, b] = 1.0 - v[s, b]
-            else:  # accumulated in acc, which aliases no node
+            else:  # an n-ary sum or product, left to right in the node's row
                 for b in range(m):
-                    acc[b] = v[s, b]
+                    v[d, b] = v[s, b]
                 if op == 0:  # _ADD
                     for q in range(lo + 1, hi):
                         s = idx[q]
                         for b in range(m):
-                            acc[b] = acc[b] + v[s, b]
+                            v[d, b] = v[d, b] + v[s, b]
                 else:  # _MUL
                     for q in range(lo + 1, hi):
                         s = idx[q]
                         for b in range(m):
-                            acc[b] = acc[b] * v[s, b]
-                for b in range(m):
-                    v[d, b] = acc[b]
+                            v[d, b] = v[d, b] * v[s, b]
         o0 = t_out_off[t]
         for b in range(m):
             e = order[i + b]
