@@ -210,24 +210,32 @@ def _fuse(first: int, node_op: np.ndarray, node_lo: np.ndarray, node_hi: np.ndar
     per_node = np.bincount(np.searchsorted(kept, owner), weights=width,
                            minlength=len(kept)).astype(np.int64)
     hi = np.cumsum(per_node)
-    # the nodes computed, numbered first + k in this (level) order; then depth first
+    # the nodes computed, numbered first + k in this (level) order
     number = np.arange(n_nodes, dtype=np.int64)
     number[kept + first] = first + np.arange(len(kept))
     out[out >= 0] = number[out[out >= 0]]
-    op, lo, outputs = op[kept], hi - per_node, number[outputs]
-    order = _depth_first(first, lo, hi, out, outputs)
+    return _depth_first_schedule(first, op[kept], hi - per_node, hi, out, number[outputs])
+
+
+def _depth_first_schedule(first: int, op: np.ndarray, lo: np.ndarray, hi: np.ndarray,
+                          operands: np.ndarray, outputs: np.ndarray) -> Schedule:
+    """A schedule of the nodes ``first + k`` (operation ``op[k]``, operands
+    ``operands[lo[k]:hi[k]]``, in a topological order) computed in :func:`_depth_first`'s
+    order, with rows reused (:func:`_reuse_rows`)."""
+    order = _depth_first(first, lo, hi, operands, outputs)
     position = np.empty(len(order), dtype=np.int64)
     position[order] = np.arange(len(order))
-    arity = (hi - lo)[order]
-    hi = np.cumsum(arity)
-    out = out[np.repeat(lo[order] - (hi - arity), arity) + np.arange(len(out))]
-    lo = hi - arity
-    for rows in (out, outputs):  # the nodes renumbered in the new order
+    n_operands = (hi - lo)[order]
+    new_hi = np.cumsum(n_operands)
+    new_lo = new_hi - n_operands
+    operands = operands[np.repeat(lo[order] - new_lo, n_operands) + np.arange(len(operands))]
+    outputs = outputs.copy()
+    for rows in (operands, outputs):  # the nodes renumbered in the new order
         inner = rows >= first
         rows[inner] = first + position[rows[inner] - first]
     dst = np.empty(len(order), dtype=np.int64)
-    n_rows = _reuse_rows(first, lo, hi, out, outputs, dst)
-    return Schedule(op[order], lo, hi, out, outputs, dst, n_rows)
+    n_rows = _reuse_rows(first, new_lo, new_hi, operands, outputs, dst)
+    return Schedule(op[order], new_lo, new_hi, operands, outputs, dst, n_rows)
 
 
 @numba.njit(cache=True)
