@@ -42,6 +42,7 @@ silently approximated.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -114,6 +115,16 @@ class Circuit:
     def __post_init__(self) -> None:
         c, p = len(self.const_val), len(self.pos_col)
         self._leaf_ranges = (c, c + p, c + p + len(self.neg_col))
+        self.structure = hashlib.sha1(b"".join(
+            np.ascontiguousarray(a, dtype=np.int64).tobytes() for a in (
+                [self.n_nodes, len(self.const_val), len(self.pos_col), len(self.neg_col)],
+                self.level_op, self.bounds, self.idx, self.ib, self.starts, self.outputs))).digest()
+
+    @functools.cached_property
+    def schedule(self) -> "Schedule":
+        """What the interpreter computes (:func:`_fuse`), derived when first needed: the
+        compile worker, which only traces circuits, never needs it, nor does a circuit whose
+        structure the library already has."""
         first = self._leaf_ranges[2]
         # per inner node (in node order, which is topological): its operation and the range
         # of its operands in idx
@@ -128,12 +139,7 @@ class Circuit:
             node_hi[lo:hi - 1] = node_lo[lo + 1:hi]
             if hi > lo:
                 node_hi[hi - 1] = self.ib[k + 1]
-        self.schedule = _fuse(first, node_op, node_lo, node_hi, self.idx, self.outputs,
-                               self.n_nodes)
-        self.structure = hashlib.sha1(b"".join(
-            np.ascontiguousarray(a, dtype=np.int64).tobytes() for a in (
-                [self.n_nodes, len(self.const_val), len(self.pos_col), len(self.neg_col)],
-                self.level_op, self.bounds, self.idx, self.ib, self.starts, self.outputs))).digest()
+        return _fuse(first, node_op, node_lo, node_hi, self.idx, self.outputs, self.n_nodes)
 
     def evaluate(self, weights: np.ndarray) -> np.ndarray:
         """``weights[batch, params]`` (probabilities) -> ``[batch, labels]``."""
@@ -255,8 +261,12 @@ def _depth_first(first, lo, hi, operands, outputs):  # pragma: no cover (compile
             if operands[q] >= first:
                 kids[m] = operands[q] - first
                 m += 1
-        seg = kids[start:m].copy()
-        kids[start:m] = seg[np.argsort(-need[seg], kind="mergesort")]
+        for i in range(start + 1, m):  # by need, the most first (an insertion sort, stable)
+            c, j = kids[i], i
+            while j > start and need[kids[j - 1]] < need[c]:
+                kids[j] = kids[j - 1]
+                j -= 1
+            kids[j] = c
         for i in range(m - start):
             need[k] = max(need[k], need[kids[start + i]] + i)
         kid_lo[k + 1] = m
