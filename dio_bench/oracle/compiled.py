@@ -229,18 +229,13 @@ def _depth_first_schedule(first: int, op: np.ndarray, lo: np.ndarray, hi: np.nda
     ``operands[lo[k]:hi[k]]``, in a topological order) computed in :func:`_depth_first`'s
     order, with rows reused (:func:`_reuse_rows`)."""
     order = _depth_first(first, lo, hi, operands, outputs)
-    position = np.empty(len(order), dtype=np.int64)
-    position[order] = np.arange(len(order))
     n_operands = (hi - lo)[order]
     new_hi = np.cumsum(n_operands)
     new_lo = new_hi - n_operands
     operands = operands[np.repeat(lo[order] - new_lo, n_operands) + np.arange(len(operands))]
     outputs = outputs.copy()
-    for rows in (operands, outputs):  # the nodes renumbered in the new order
-        inner = rows >= first
-        rows[inner] = first + position[rows[inner] - first]
     dst = np.empty(len(order), dtype=np.int64)
-    n_rows = _reuse_rows(first, new_lo, new_hi, operands, outputs, dst)
+    n_rows = _reuse_rows(first, order, new_lo, new_hi, operands, outputs, dst)
     return Schedule(op[order], new_lo, new_hi, operands, outputs, dst, n_rows)
 
 
@@ -302,14 +297,15 @@ def _depth_first(first, lo, hi, operands, outputs):  # pragma: no cover (compile
 
 
 @numba.njit(cache=True)
-def _reuse_rows(first, lo, hi, operands, outputs, dst):  # pragma: no cover (compiled)
-    """Rows for a schedule's nodes (node ``k``: row ``first + k`` in ``operands`` and
-    ``outputs``, rewritten in place): a node's row is freed once its last reader is computed,
-    and reused (the most recently freed first, still in the cache). A node's row is taken
-    before its operands' rows are freed, so it is none of them; an output's is never freed.
-    Fills ``dst`` (each node's row); returns the number of rows."""
+def _reuse_rows(first, order, lo, hi, operands, outputs, dst):  # pragma: no cover (compiled)
+    """Rows for a schedule's nodes, computed in ``order`` (the ``k``-th is node
+    ``first + order[k]``, its operands ``operands[lo[k]:hi[k]]``; node numbers in ``operands``
+    and ``outputs`` are rewritten to rows in place): a node's row is freed once its last reader
+    is computed, and reused (the most recently freed first, still in the cache). A node's row
+    is taken before its operands' rows are freed, so it is none of them; an output's is never
+    freed. Fills ``dst`` (each node's row); returns the number of rows."""
     n = lo.shape[0]
-    last = np.full(first + n, -1, dtype=np.int64)  # per inner row: the node that reads it last
+    last = np.full(first + n, -1, dtype=np.int64)  # per inner node: the k that reads it last
     for k in range(n):
         for q in range(lo[k], hi[k]):
             if operands[q] >= first:
@@ -335,7 +331,7 @@ def _reuse_rows(first, lo, hi, operands, outputs, dst):  # pragma: no cover (com
                     last[r] = -2  # (freed once, if read twice)
                     free[n_free] = row[r]
                     n_free += 1
-        row[first + k] = dst[k]
+        row[first + order[k]] = dst[k]
     for i in range(outputs.shape[0]):
         outputs[i] = row[outputs[i]]
     return top
