@@ -242,10 +242,33 @@ def test_disk_cache_round_trip(tmp_path):
     assert second.stats()["disk_hits"] == 1 and second.stats()["compilations"] == 0
 
 
+#: an annotated disjunction with no input in its body: its folded constants include p + 1
+#: (ProbLog weighs a false choice 1), as in rules/highway_crash.pl
+CHOICES = """
+dio_label(crash, -1).
+dio_input(near(O)) :- between(1, 2, O).
+0.3::brake(O); 0.5::swerve(O) :- near(O).
+crash :- near(O), \\+ brake(O), \\+ swerve(O).
+"""
+
+
+def test_a_circuit_with_constants_above_one_is_served_from_disk(tmp_path):
+    from dio_bench.oracle.compiled import DiskCache
+
+    pack = RulePack.from_string(CHOICES)
+    expect = CompiledEngine(pack, disk_cache=DiskCache(tmp_path)).query_batch([["near(1)."]])
+    [entry] = list(tmp_path.rglob("*.npz"))
+    with np.load(entry) as z:
+        assert z["const_val"].max() > 1  # what the test is about
+    again = CompiledEngine(pack, disk_cache=DiskCache(tmp_path))
+    np.testing.assert_array_equal(again.query_batch([["near(1)."]]), expect)
+    assert again.stats()["disk_hits"] == 1 and again.stats()["compilations"] == 0
+
+
 @pytest.mark.parametrize("poison", ["constant", "digest"])
 def test_a_poisoned_cache_entry_is_compiled_again_not_served(tmp_path, poison):
     """A cache folder is writable by whoever can reach it: an entry whose digest does not match
-    its contents, or whose constants are not probabilities, is compiled again."""
+    its contents, or whose constants are no weights (negative), is compiled again."""
     from dio_bench.oracle.compiled import DiskCache
 
     pack = RulePack.from_string(THREATS)
@@ -254,8 +277,8 @@ def test_a_poisoned_cache_entry_is_compiled_again_not_served(tmp_path, poison):
     [entry] = list(tmp_path.rglob("*.npz"))
     with np.load(entry) as z:
         arrays = {k: z[k] for k in z.files}
-    if poison == "constant":  # a consistent digest over a constant that is no probability
-        arrays["const_val"] = np.full_like(arrays["const_val"], 42.0)
+    if poison == "constant":  # a consistent digest over a constant that is no weight
+        arrays["const_val"] = np.full_like(arrays["const_val"], -0.5)
         arrays["digest"] = np.array(DiskCache._digest(
             entry, int(arrays["n_nodes"]), {k: arrays[k] for k in arrays
                                             if k not in ("params", "n_nodes", "digest")}))
