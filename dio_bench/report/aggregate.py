@@ -116,13 +116,14 @@ def average_poi(r: pd.DataFrame, method: str, base: str, score: str, scenarios: 
         return stats.NONE
     point = float(np.mean([stats._poi(x, y) for x, y in pairs]))
     rng = np.random.default_rng(seed)
-    boots = []
-    for _ in range(REPS):
-        per = []
-        for x, y in pairs:
-            k = rng.integers(0, x.size, x.size)
-            per.append(stats._poi(x[k], y[k]))
-        boots.append(np.mean(per))
+    # the resamples drawn in the generator's order (replicate by replicate, scenario by
+    # scenario), then each scenario's P(improvement) over all replicates in one numpy call
+    picks = [np.empty((REPS, x.size), dtype=np.int64) for x, _ in pairs]
+    for rep in range(REPS):
+        for (x, _), k in zip(pairs, picks):
+            k[rep] = rng.integers(0, x.size, x.size)
+    per = np.stack([stats._poi(x[k], y[k]) for (x, y), k in zip(pairs, picks)], axis=1)
+    boots = per.mean(axis=1)
     lo, hi = np.percentile(boots, [2.5, 97.5])
     return stats.Estimate(point, float(lo), float(hi), sum(x.size for x, _ in pairs))
 

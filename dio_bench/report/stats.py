@@ -303,14 +303,15 @@ def hodges_lehmann(a: np.ndarray, b: np.ndarray, confidence: float = 0.95,
                   Estimate(point, float(walsh[c]), float(walsh[walsh.size - 1 - c]), n), all_n)
 
 
-def _t_power(n: int, effect: float, level: float) -> float:
-    """Power of the two-sided paired t-test of ``n`` pairs at ``level`` for a standardised
-    effect (shift / sd of the differences)."""
+def _t_power(n, effect: float, level: float) -> np.ndarray:
+    """Power of the two-sided paired t-test of ``n`` pairs (a number or an array of them) at
+    ``level`` for a standardised effect (shift / sd of the differences)."""
+    n = np.asarray(n)
     df = n - 1
     crit = stats.t.ppf(1 - level / 2, df)
     nc = effect * np.sqrt(n)
-    power = float(stats.nct.sf(crit, df, nc) + stats.nct.cdf(-crit, df, nc))
-    return 1.0 if np.isnan(power) else power  # scipy's nct gives NaN far out, where power ~ 1
+    power = stats.nct.sf(crit, df, nc) + stats.nct.cdf(-crit, df, nc)
+    return np.where(np.isnan(power), 1.0, power)  # scipy's nct gives NaN far out: power ~ 1
 
 
 def detectable(n: int, sd: float, tests: int = 1, level: float = ALPHA,
@@ -329,12 +330,13 @@ def detectable(n: int, sd: float, tests: int = 1, level: float = ALPHA,
         return np.inf
     if sd == 0:
         return 0.0
-    effect = optimize.brentq(lambda e: _t_power(n, e, strict) - power, 1e-9, 1e3)
+    effect = optimize.brentq(lambda e: float(_t_power(n, e, strict)) - power, 1e-9, 1e3)
     return float(effect * sd / np.sqrt(ARE))
 
 
 #: the most seeds :func:`seeds_needed` looks for (beyond, it says "more than")
 MAX_SEEDS = 1000
+_SCAN_BLOCK = 64
 
 
 def seeds_needed(shift: float, sd: float, tests: int = 1, level: float = ALPHA,
@@ -351,9 +353,13 @@ def seeds_needed(shift: float, sd: float, tests: int = 1, level: float = ALPHA,
     if sd == 0:
         return n
     effect = abs(shift) * np.sqrt(ARE) / sd
-    for m in range(n, MAX_SEEDS + 1):
-        if _t_power(m, effect, strict) >= power:
-            return m
+    # the first m whose power reaches ``power``, scanned a block of m at a time: one scipy call
+    # per block (each call costs ~0.4 ms of overhead, and a page asks for hundreds of m each)
+    for start in range(n, MAX_SEEDS + 1, _SCAN_BLOCK):
+        m = np.arange(start, min(start + _SCAN_BLOCK, MAX_SEEDS + 1))
+        hit = np.flatnonzero(_t_power(m, effect, strict) >= power)
+        if hit.size:
+            return int(m[hit[0]])
     return None
 
 
