@@ -7,7 +7,8 @@ Two questions, one package (a module each; both read a :mod:`~dio_bench.check.ro
   ``parallel_api_test`` for a multi-agent one), every episode of random rollouts ends in
   exactly one valid outcome, the adapter emits plain ground facts inside the pack's declared
   inputs and keys, the compiled engine agrees with the reference engine on the states it
-  visits, and the smoke budget holds at least one learning update of every algorithm.
+  visits (and a second engine is served the circuits it compiled from the disk cache), and
+  the smoke budget holds at least one learning update of every algorithm.
   ``dio-bench check --scenario S`` prints it; ``tests/test_contract.py`` runs it for every
   registered scenario (plugins included).
 
