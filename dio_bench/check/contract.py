@@ -161,9 +161,9 @@ def _check_engines(scenario: Scenario, ro: Rollout, n_states: int, seed: int) ->
     if not distinct:
         return False, "no states sampled"
     probs = compiled.query_batch(distinct)
-    cache = _served_from_disk(pack, compiled.stats(), distinct, probs)
-    if cache.startswith("FAIL: "):
-        return False, cache[len("FAIL: "):]
+    served, cache = _served_from_disk(pack, compiled.stats(), distinct, probs)
+    if not served:
+        return False, cache
     rng = np.random.default_rng(seed)
     informative = [i for i in range(len(distinct)) if np.any((probs[i] > 0) & (probs[i] < 1))]
     others = [i for i in range(len(distinct)) if i not in set(informative)]
@@ -184,26 +184,26 @@ def _check_engines(scenario: Scenario, ro: Rollout, n_states: int, seed: int) ->
     return True, detail
 
 
-def _served_from_disk(pack, first: dict, distinct: list, probs: np.ndarray) -> str:
-    """A fresh compiled engine answers ``distinct`` again from the circuits that the first one
-    (``first``: its stats) compiled into the disk cache: ``"; N circuits served from the disk
-    cache"``, ``""`` where nothing was compiled or the cache is off, ``"FAIL: ..."`` where it
-    compiles them again or answers differently. (A cache that refuses its own entries costs
-    every trial the compile time again, and nothing else shows it: it happened to every circuit
-    of the highway crash pack.)"""
+def _served_from_disk(pack, first: dict, distinct: list, probs: np.ndarray) -> tuple[bool, str]:
+    """Does a fresh compiled engine answer ``distinct`` again from the circuits that the first
+    one (``first``: its stats) compiled into the disk cache, with the same bits? (ok, detail);
+    nothing to check where nothing was compiled or the cache is off. (A cache that refuses its
+    own entries costs every trial the compile time again, and nothing else shows it: it
+    happened to every circuit of the highway crash pack.)"""
     from dio_bench.oracle import Oracle
     from dio_bench.oracle.compiled import DiskCache
 
     if not first.get("compilations") or DiskCache.default() is None:
-        return ""
+        return True, ""
     second = Oracle(pack, engine="compiled")
     again, stats = second.query_batch(distinct), second.stats()
     if stats["compilations"]:
-        return (f"FAIL: {stats['compilations']} of the {first['compilations']} circuits compiled"
-                " were compiled again by a second engine: the disk cache did not serve them")
+        return False, (f"{stats['compilations']} of the {first['compilations']} circuits "
+                       "compiled were compiled again by a second engine: the disk cache did "
+                       "not serve them")
     if not np.array_equal(again, probs):
-        return "FAIL: the circuits served from the disk cache answer differently"
-    return f"; {stats['disk_hits']} circuits served from the disk cache"
+        return False, "the circuits served from the disk cache answer differently"
+    return True, f"; {stats['disk_hits']} circuits served from the disk cache"
 
 
 def smoke_updates(scenario: Scenario) -> list[Result]:
