@@ -252,23 +252,41 @@ crash :- near(O), \\+ brake(O), \\+ swerve(O).
 """
 
 
-def test_a_circuit_with_constants_above_one_is_served_from_disk(tmp_path):
+#: an annotated disjunction whose probabilities sum to 1 in floats only nearly: its folded
+#: 1 - (0.8 + 4 x 0.05) is -2.2e-16 (the slippery LavaGap of docs/adding-a-scenario.md)
+SLIPS = """
+dio_label(fall, -1).
+dio_key(move/1).
+dio_input(lava(D)) :- between(0, 3, D).
+0.8::as_asked; 0.05::slip(0); 0.05::slip(1); 0.05::slip(2); 0.05::slip(3).
+lands(D) :- as_asked, move(D).
+lands(D) :- slip(D).
+fall :- lands(D), lava(D).
+"""
+
+
+@pytest.mark.parametrize("text, facts, folded", [
+    (CHOICES, ["near(1)."], lambda c: c.max() > 1),
+    (SLIPS, ["move(0).", "lava(0)."], lambda c: c.min() < 0),
+], ids=["above-one", "below-zero"])
+def test_a_circuit_with_folded_constants_outside_0_1_is_served_from_disk(tmp_path, text, facts,
+                                                                         folded):
     from dio_bench.oracle.compiled import DiskCache
 
-    pack = RulePack.from_string(CHOICES)
-    expect = CompiledEngine(pack, disk_cache=DiskCache(tmp_path)).query_batch([["near(1)."]])
+    pack = RulePack.from_string(text)
+    expect = CompiledEngine(pack, disk_cache=DiskCache(tmp_path)).query_batch([facts])
     [entry] = list(tmp_path.rglob("*.npz"))
     with np.load(entry) as z:
-        assert z["const_val"].max() > 1  # what the test is about
+        assert folded(z["const_val"])  # what the test is about
     again = CompiledEngine(pack, disk_cache=DiskCache(tmp_path))
-    np.testing.assert_array_equal(again.query_batch([["near(1)."]]), expect)
+    np.testing.assert_array_equal(again.query_batch([facts]), expect)
     assert again.stats()["disk_hits"] == 1 and again.stats()["compilations"] == 0
 
 
 @pytest.mark.parametrize("poison", ["constant", "digest"])
 def test_a_poisoned_cache_entry_is_compiled_again_not_served(tmp_path, poison):
     """A cache folder is writable by whoever can reach it: an entry whose digest does not match
-    its contents, or whose constants are no weights (negative), is compiled again."""
+    its contents, or whose constants are not finite numbers, is compiled again."""
     from dio_bench.oracle.compiled import DiskCache
 
     pack = RulePack.from_string(THREATS)
@@ -277,8 +295,8 @@ def test_a_poisoned_cache_entry_is_compiled_again_not_served(tmp_path, poison):
     [entry] = list(tmp_path.rglob("*.npz"))
     with np.load(entry) as z:
         arrays = {k: z[k] for k in z.files}
-    if poison == "constant":  # a consistent digest over a constant that is no weight
-        arrays["const_val"] = np.full_like(arrays["const_val"], -0.5)
+    if poison == "constant":  # a consistent digest over a constant that is no number
+        arrays["const_val"] = np.full_like(arrays["const_val"], np.nan)
         arrays["digest"] = np.array(DiskCache._digest(
             entry, int(arrays["n_nodes"]), {k: arrays[k] for k in arrays
                                             if k not in ("params", "n_nodes", "digest")}))

@@ -1302,12 +1302,13 @@ class DiskCache:
 
     @staticmethod
     def _sound(n_nodes: int, arrays: dict[str, np.ndarray]) -> bool:
-        """A circuit whose constants are weights and whose indices are nodes. (A weight, not a
-        probability: ProbLog weighs an annotated disjunction's choice 1 when false, so a
-        folded sum such as p + 1 is a constant above 1 that the normalisation divides out.)"""
+        """A circuit whose constants are finite numbers and whose indices are nodes. (Not
+        probabilities, nor even non-negative: the trace folds constant arithmetic, and ProbLog
+        weighs an annotated disjunction's choice 1 when false, so p + 1 is a constant above 1
+        that the normalisation divides out, and 1 - (0.8 + 4 x 0.05) rounds to -2.2e-16.)"""
         const = arrays["const_val"]
         nodes = [arrays[k] for k in ("idx", "outputs", "bounds")]
-        return bool(np.all(np.isfinite(const) & (const >= 0))
+        return bool(np.all(np.isfinite(const))
                     and all(a.size == 0 or (a.min() >= 0 and a.max() <= n_nodes) for a in nodes))
 
     def load(self, pack: RulePack, atoms: Sequence[str],
