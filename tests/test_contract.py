@@ -38,17 +38,16 @@ def test_scenario_keeps_the_contract(name, circuits, monkeypatch):
 def test_a_disk_cache_that_serves_nothing_fails_the_engines_check(tmp_path, monkeypatch):
     """The engines check reloads the circuits it compiled through a second engine: a cache that
     refuses its own entries (as it once refused every circuit with a constant above 1) fails."""
-    import importlib
-
+    from dio_bench.check.contract import _check_engines
+    from dio_bench.check.rollout import rollout
     from dio_bench.oracle.compiled import DiskCache
 
-    module = importlib.import_module("dio_bench.check.contract")
     monkeypatch.setenv("DIO_BENCH_CACHE", str(tmp_path))
     scenario = registry()["gridworld-intermediate"]
-    ro = module.rollout(scenario, episodes=2, steps=200, seed=0)
-    ok, detail = module._check_engines(scenario, ro, 4, 0)
+    ro = rollout(scenario, episodes=2, steps=200, seed=0)
+    ok, detail = _check_engines(scenario, ro, 4, 0)
     assert ok and "circuits served from the disk cache" in detail, detail
     monkeypatch.setattr(DiskCache, "load", lambda *args, **kwargs: None)
     monkeypatch.setenv("DIO_BENCH_CACHE", str(tmp_path / "fresh"))
-    ok, detail = module._check_engines(scenario, ro, 4, 0)
+    ok, detail = _check_engines(scenario, ro, 4, 0)
     assert not ok and "the disk cache did not serve them" in detail, detail
