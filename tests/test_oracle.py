@@ -392,6 +392,31 @@ def test_compiled_equals_reference_on_threats(batch):
     np.testing.assert_allclose(compiled.query_batch(facts), expect, atol=1e-9, rtol=0)
 
 
+@settings(max_examples=EXAMPLES, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(program=programs(), batch=st.lists(fact_sets, min_size=1, max_size=12),
+       rules_at=st.lists(st.integers(0, 11), max_size=2))
+def test_a_batch_answers_each_state_as_it_alone_would(program, batch, rules_at):
+    """A batch is read at once (its facts by id, its plans as a table): every answer is bit for
+    bit the state's alone, with states of another kind among them (a rule among the facts),
+    atoms given twice, keys of different sizes, and the fact and plan tables renewed between
+    batches."""
+    for i in rules_at:
+        if i < len(batch):
+            batch[i] = batch[i] + ["in(0) :- true."]
+    pack = RulePack.from_string(program)
+    # (without a universe, a circuit evicted is answered by the reference engine when next
+    # met alone, within 1e-9 but not bit for bit: there the plans are renewed by the library)
+    together = CompiledEngine(pack, max_memo=0, max_parsed=4, disk_cache=False,
+                              max_circuits=2 if pack.inputs else 512)
+    alone = CompiledEngine(pack, max_memo=0, disk_cache=False)
+    for engine in (together, alone):  # every circuit compiled (a key's first sighting without
+        for facts in batch:           # a universe is the reference engine's)
+            engine.query(facts)
+    expect = np.array([alone.query(facts) for facts in batch])
+    for _ in range(2):  # (the second time from plans, or after the tables were renewed)
+        np.testing.assert_array_equal(together.query_batch(batch), expect)
+
+
 # ------------------------------------------------------------------ bounded compilation
 #: the compile limit of the bounded-time property (seconds)
 PROPERTY_LIMIT_S = 2.0

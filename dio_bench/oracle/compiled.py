@@ -52,6 +52,7 @@ import time
 import warnings
 from collections import OrderedDict
 from dataclasses import dataclass
+from itertools import chain, repeat
 from pathlib import Path
 from typing import NamedTuple, Sequence
 
@@ -76,7 +77,6 @@ from dio_bench.oracle.rulepack import RulePack
 
 _ADD, _MUL, _DIV, _COMP = 0, 1, 2, 3  # circuit operations; _COMP is 1 - a
 _SOP = 4  # the interpreter's sum of products (:func:`_fuse`)
-_NOT_PLAIN = (-3, 0.0, None)  # memoised "not a plain ground fact"
 #: what :meth:`CompiledEngine._circuit` returns for a circuit not worth compiling yet
 DEFERRED = object()
 _NON_GROUND = re.compile(r"(?:^|[(,\[\s])[A-Z_]")
@@ -354,6 +354,81 @@ def _live(first, node_lo, node_hi, idx, outputs, n_nodes):  # pragma: no cover (
 def evaluate_many(jobs: Sequence[tuple[Circuit, np.ndarray]]) -> list[np.ndarray]:
     """Evaluate several (circuit, weights) jobs."""
     return [circuit.evaluate(weights) for circuit, weights in jobs]
+
+
+@numba.njit(cache=True, nogil=True)
+def _layout(ids, counts, fact_cols, fact_probs, width):  # pragma: no cover (compiled)
+    """A batch's facts (``ids``, ``counts[s]`` of state ``s``, in order) -> ``(plain,
+    weights, present, key_ids, per_row)``: which states are plain ground facts (a fact of
+    column -3 is not); per plain state (a row), its universe atoms' weights and presence
+    (an atom given twice: two independent facts, P = 1 - (1 - p1)(1 - p2), in fact order),
+    and its key facts' ids (``per_row[r]`` of row ``r``, in order). Column -2 (a predicate
+    the pack never mentions) is skipped."""
+    n = counts.shape[0]
+    plain = np.ones(n, dtype=np.bool_)
+    j = 0
+    for s in range(n):
+        for _ in range(counts[s]):
+            if fact_cols[ids[j]] == -3:
+                plain[s] = False
+            j += 1
+    n_rows = int(plain.sum())
+    weights = np.zeros((n_rows, width))
+    present = np.zeros((n_rows, width), dtype=np.bool_)
+    key_ids = np.empty(ids.shape[0], dtype=np.int64)
+    per_row = np.zeros(n_rows, dtype=np.int64)
+    n_keys = 0
+    j = 0
+    r = 0
+    for s in range(n):
+        if not plain[s]:
+            j += counts[s]
+            continue
+        for _ in range(counts[s]):
+            fid = ids[j]
+            col = fact_cols[fid]
+            if col >= 0:
+                if present[r, col]:
+                    weights[r, col] = 1.0 - (1.0 - weights[r, col]) * (1.0 - fact_probs[fid])
+                else:
+                    weights[r, col] = fact_probs[fid]
+                    present[r, col] = True
+            elif col == -1:
+                key_ids[n_keys] = fid
+                n_keys += 1
+                per_row[r] += 1
+            j += 1
+        r += 1
+    return plain, weights, present, key_ids[:n_keys], per_row
+
+
+@numba.njit(cache=True, nogil=True)
+def _entries(plan_of, plan_slots, plan_offsets, n_plans):  # pragma: no cover (compiled)
+    """The interpreter's entries of a batch: per row ``r`` with a plan (``plan_of[r] >= 0``)
+    and circuit ``k`` of its plan, the circuit's slot, the row and the output offset; and
+    which plans are used."""
+    n = 0
+    for r in range(plan_of.shape[0]):
+        if plan_of[r] >= 0:
+            for k in range(plan_slots.shape[1]):
+                if plan_slots[plan_of[r], k] >= 0:
+                    n += 1
+    e_slot = np.empty(n, dtype=np.int64)
+    e_row = np.empty(n, dtype=np.int64)
+    e_offset = np.empty(n, dtype=np.int64)
+    used = np.zeros(n_plans, dtype=np.bool_)
+    e = 0
+    for r in range(plan_of.shape[0]):
+        plan = plan_of[r]
+        if plan >= 0:
+            used[plan] = True
+            for k in range(plan_slots.shape[1]):
+                if plan_slots[plan, k] >= 0:
+                    e_slot[e] = plan_slots[plan, k]
+                    e_row[e] = r
+                    e_offset[e] = plan_offsets[plan, k]
+                    e += 1
+    return e_slot, e_row, e_offset, used
 
 
 class Library:
@@ -900,10 +975,22 @@ class CompiledEngine:
         self._sightings: OrderedDict[object, int] = OrderedDict()  # deferred circuits' uses
         self._generation = 0
         self.max_slots = 4 * max_circuits + 64  # the library's slots, before it is renewed
-        #: key -> (library generation, its circuits' (slot, output offset), from parts?): a
-        #: key met again skips the circuit and part lookups
-        self._plans: dict[frozenset, tuple[int, list[tuple[int, int]], bool]] = {}
-        self._parsed: dict[str, tuple[int, float, tuple[str, float] | None]] = {}
+        #: key -> its plan (in this library): the circuits its states are answered from; a
+        #: key met again skips the circuit and part lookups. Plan ``k``'s row of the plan
+        #: table: its circuits' slots (-1 past them) and output offsets, and whether they are
+        #: per label group
+        self._plans: dict[frozenset, int] = {}
+        self._plan_keys: list[frozenset] = []
+        self._plan_slots = np.full((0, max(len(pack.labels), 1)), -1, dtype=np.int64)
+        self._plan_offsets = np.zeros_like(self._plan_slots)
+        self._plan_parts = np.zeros(0, dtype=bool)
+        #: the facts met (:meth:`_parse`), by id: column, probability, and a key atom's item;
+        #: a key's fact ids -> the key
+        self._fact_ids: dict[str, int] = {}
+        self._fact_cols = np.zeros(0, dtype=np.int64)
+        self._fact_probs = np.zeros(0)
+        self._fact_items: list[tuple[str, float] | None] = []
+        self._keys: dict[tuple[int, ...], frozenset] = {}
         self._disk = DiskCache.default() if disk_cache is True else (disk_cache or None)
         self._stats = {"states": 0, "batches": 0, "memo_hits": 0, "circuit_hits": 0,
                        "disk_hits": 0, "compilations": 0, "fallbacks": 0, "evictions": 0,
@@ -915,21 +1002,34 @@ class CompiledEngine:
         """Counters: states served, memo and circuit hits, compilations, fallbacks, time."""
         return {**self._stats, "cached_circuits": len(self._circuits), "memo_size": len(self._memo)}
 
-    def _parse(self, fact: str) -> tuple[int, float, tuple[str, float] | None]:
-        """(column, probability, key item): column is the atom's weight column if it is in the
-        universe, -1 for a key atom (its item: (atom, probability)), -2 for an irrelevant one;
-        :data:`_NOT_PLAIN` (column -3): not a plain ground fact."""
+    def _parse(self, fact: str) -> int:
+        """``fact``'s id. Its column: its atom's weight column if the atom is in the universe,
+        -1 for a key atom (its item: ``(atom, probability)``), -2 for an irrelevant one (its
+        predicate occurs nowhere in the pack), -3 if it is not a plain ground fact."""
         parsed = parse_fact(fact)
+        col, prob, item = -3, 0.0, None
         if parsed is not None:
             atom, prob, sig = parsed
             mentioned = self.pack.mentioned
             col = -2 if mentioned is not None and sig not in mentioned else self._columns.get(
                 atom, -1)
-            parsed = (col, prob, (atom, prob) if col == -1 else None)
-        if len(self._parsed) >= self.max_parsed:
-            self._parsed.clear()
-        parsed = self._parsed[fact] = parsed if parsed is not None else _NOT_PLAIN
-        return parsed
+            item = (atom, prob) if col == -1 else None
+        fid = self._fact_ids[fact] = len(self._fact_items)
+        if fid == len(self._fact_cols):  # (room doubled: appending stays cheap)
+            self._fact_cols = np.concatenate([self._fact_cols, np.zeros(max(fid, 1024), np.int64)])
+            self._fact_probs = np.concatenate([self._fact_probs, np.zeros(max(fid, 1024))])
+        self._fact_cols[fid], self._fact_probs[fid] = col, prob
+        self._fact_items.append(item)
+        return fid
+
+    def _key(self, ids: tuple[int, ...]) -> frozenset:
+        """The key of a state whose facts outside the universe have these ids (an atom given
+        twice: two independent facts)."""
+        key = [self._fact_items[fid] for fid in ids]
+        if len(key) > 1 and len(dict(key)) < len(key):
+            key = list(_noisy_or(key).items())
+        key = self._keys[ids] = frozenset(key)
+        return key
 
     def _circuit(self, key: object, atoms: Sequence[str] | None = None,
                  fixed: Sequence[tuple[str, float]] | None = None,
@@ -1075,114 +1175,64 @@ class CompiledEngine:
     def query_batch(self, batch: Sequence[Sequence[str]]) -> np.ndarray:
         """``[batch, labels]`` probabilities, columns in label declaration order."""
         out = np.empty((len(batch), len(self.pack.labels)))
-        if len(self._library) > self.max_slots:
-            # evicted circuits' slots: the library anew, between batches (a batch's entries
-            # name slots of one library)
-            self._library = Library()
-            self._generation += 1
-        memo, parsed_get, stats = self._memo, self._parsed.get, self._stats
-        use_memo = self.max_memo > 0
-        width = max(len(self._universe), 1)
-        groups: dict[frozenset, list[int]] = {}  # key -> pending states
-        pending: list[tuple[int, Sequence[str], int, int]] = []  # (i, memo key, flat range)
-        # per universe fact of the pending states, state after state: its index in the
-        # [pending states, universe] weight matrix, and its probability
-        flat: list[int] = []
-        vals: list[float] = []
-        flat_append, vals_append = flat.append, vals.append
-        for i, facts in enumerate(batch):
-            memo_key = facts
-            if use_memo:
-                memo_key = tuple(facts)
-                hit = memo.get(memo_key)
-                if hit is not None:
-                    memo.move_to_end(memo_key)
-                    out[i] = hit
-                    stats["memo_hits"] += 1
-                    continue
-            mark = len(flat)
-            row = len(pending) * width
-            key: list[tuple[str, float]] = []  # other atoms, baked into the circuit
-            for fact in facts:
-                col, p, item = parsed_get(fact) or self._parse(fact)
-                if col >= 0:
-                    flat_append(row + col)
-                    vals_append(p)
-                elif col == -1:
-                    key.append(item)
-                elif col == -3:  # not a plain ground fact
-                    break
-                # col == -2: the predicate occurs nowhere in the pack, it cannot matter
-            else:
-                if len(key) > 1 and len(dict(key)) < len(key):
-                    key = list(_noisy_or(key).items())
-                groups.setdefault(frozenset(key), []).append(len(pending))
-                pending.append((i, memo_key, mark, len(flat)))
-                continue
-            del flat[mark:], vals[mark:]
-            out[i] = self._reference.query(facts)
+        # the bounded tables are renewed between batches (a batch's rows name their entries)
+        if len(self._library) > self.max_slots or len(self._plans) >= self.max_circuits:
+            # evicted circuits' slots: the library anew, and with it the plans
+            if len(self._library) > self.max_slots:
+                self._library = Library()
+                self._generation += 1
+            self._plans.clear()
+            self._plan_keys.clear()
+        if len(self._fact_items) >= self.max_parsed:
+            self._fact_ids.clear()
+            self._fact_items.clear()
+            self._keys.clear()
+        stats = self._stats
+        if self.max_memo > 0:
+            todo, memo_keys = self._memo_misses(batch, out)
+            states = [batch[i] for i in todo]
+        else:  # (no call per state when the memo is off: the fact lists are the keys)
+            todo, memo_keys, states = range(len(batch)), batch, batch
+        plain, row_keys, weights, atoms = self._read(states)
+        for s in np.flatnonzero(~plain).tolist():  # not plain ground facts
+            i = todo[s]
+            out[i] = self._reference.query(states[s])
             stats["fallbacks"] += 1
-            self._remember(memo_key, out[i])
-        weights = self._weight_matrix(len(pending), width, flat, vals, pending)
-        # the interpreter's entries: per pending state and circuit, its slot and the offset of
-        # its output columns
-        e_slot: list[int] = []
-        e_state: list[int] = []
-        e_offset: list[int] = []
-        all_labels = self._library.columns(tuple(range(out.shape[1])))
+            self._remember(memo_keys[i], out[i])
+        rows = [todo[s] for s in np.flatnonzero(plain).tolist()]  # a weights row's batch index
+        known = len(self._plan_keys)  # the plans made before this batch
+        plan_of = list(map(self._plans.get, row_keys))
         jobs, job_members = [], []
-        answered: list[int] = []  # pending states answered from circuits of the universe
-        plans, circuits, generation = self._plans, self._circuits, self._generation
-        hits = part_states = 0
-        for key, members in groups.items():
-            plan = plans.get(key)
-            if plan is not None and plan[0] == generation:
-                # the circuits this key was answered from last time, still in the library
-                hits += len(plan[1])
-                if not plan[2] and key in circuits:  # recently used, as a lookup marks it
-                    circuits.move_to_end(key)
-            else:
-                circuit = self._circuit(key, uses=0 if self._universe else len(members))
-                if circuit is DEFERRED:  # no universe: the key is every fact, one answer
-                    answer = self._reference.query(pending[members[0]][1])
-                    for r in members:
-                        i, memo_key = pending[r][:2]
-                        out[i] = answer
-                        self._remember(memo_key, answer)
-                    stats["fallbacks"] += len(members)
-                    stats["deferred"] += len(members)
-                    continue
-                parts = [(None, circuit)] if circuit is not None else (
-                    self._parts(key) if self._universe else None)
-                if parts is None:  # past the limits: smaller circuits, then the reference
-                    seen = [(pending[r][0], pending[r][1],
-                             {f - r * width: weights.flat[f]
-                              for f in flat[pending[r][2]:pending[r][3]]}) for r in members]
-                    self._seen_jobs(key, seen, out, jobs, job_members)
-                    continue
-                placed = [(self._slot(part), all_labels if label_cols is None
-                           else self._library.columns(label_cols)) for label_cols, part in parts]
-                if len(plans) >= self.max_circuits:  # (bounded like the circuit cache)
-                    plans.clear()
-                plan = plans[key] = (generation, placed, circuit is None)
-            if plan[2]:
-                part_states += len(members)
-            for slot, offset in plan[1]:
-                e_slot += [slot] * len(members)
-                e_state += members
-                e_offset += [offset] * len(members)
-            answered += members
-        stats["circuit_hits"] += hits
-        stats["part_states"] += part_states
+        if None in plan_of:  # keys with no plan in this library: their circuits
+            new: dict[frozenset, list[int]] = {}
+            for r, plan in enumerate(plan_of):
+                if plan is None:
+                    new.setdefault(row_keys[r], []).append(r)
+            for key, members in new.items():
+                plan = self._plan(key, members, rows, memo_keys, out, atoms, jobs, job_members)
+                for r in members:
+                    plan_of[r] = plan
+        # every other state, through the interpreter: an entry per state and circuit of its
+        # plan (slot, output offset)
+        plan_of = np.array(plan_of, dtype=np.int64)
+        e_slot, e_row, e_offset, used = _entries(plan_of, self._plan_slots, self._plan_offsets,
+                                                 len(self._plan_keys))
+        used = np.flatnonzero(used)
+        from_parts = self._plan_parts[used]
+        old = used[used < known]
+        stats["circuit_hits"] += int(np.count_nonzero(self._plan_slots[old] >= 0))
+        stats["part_states"] += int(np.count_nonzero(self._plan_parts[plan_of[plan_of >= 0]]))
+        circuits = self._circuits
+        for plan in used[~from_parts].tolist():  # recently used, as a lookup marks it
+            if self._plan_keys[plan] in circuits:
+                circuits.move_to_end(self._plan_keys[plan])
         t0 = time.perf_counter()
-        if e_slot:
-            states = np.array(e_state, dtype=np.int64)
-            out_rows = np.array([state[0] for state in pending], dtype=np.int64)[states]
-            self._library.evaluate(weights, e_slot, states, out_rows, e_offset, out)
-        if use_memo:  # (no call per state when the memo is off)
-            for r in answered:
-                i, memo_key = pending[r][:2]
-                self._remember(memo_key, out[i])
+        if e_row.size:
+            self._library.evaluate(weights, e_slot, e_row, np.array(rows, dtype=np.int64)[e_row],
+                                   e_offset, out)
+            if self.max_memo > 0:
+                for r in np.flatnonzero(plan_of >= 0).tolist():
+                    self._remember(memo_keys[rows[r]], out[rows[r]])
         for members, values in zip(job_members, evaluate_many(jobs)):
             for r, (i, memo_key, _) in enumerate(members):
                 out[i] = values[r]
@@ -1192,23 +1242,98 @@ class CompiledEngine:
         stats["batches"] += 1
         return out
 
-    @staticmethod
-    def _weight_matrix(rows: int, width: int, flat: list[int], vals: list[float],
-                       pending) -> np.ndarray:
-        """``[rows, width]`` weights, ``vals`` at the ``flat`` indices: absent atoms 0, an atom
-        asserted twice in one state two independent facts (P = 1 - prod(1 - p), in fact
-        order; ``pending``: each state's range of ``flat``)."""
-        weights = np.zeros((rows, width))
-        if not flat:
-            return weights
-        index = np.array(flat, dtype=np.int64)
-        if np.bincount(index, minlength=weights.size).max() == 1:
-            weights.flat[index] = vals
-            return weights
-        for _, _, mark, end in pending:
-            entries = _noisy_or(zip(flat[mark:end], vals[mark:end]))
-            weights.flat[list(entries)] = list(entries.values())
-        return weights
+    def _plan(self, key: frozenset, members: list[int], rows: list[int], memo_keys, out,
+              atoms, jobs: list, job_members: list) -> int:
+        """The plan of a key met for the first time in this library (its circuits, compiled
+        or found), or -1 if its states (weights rows ``members``) are answered otherwise: by
+        the reference engine (into ``out``), or by circuits of their own atoms (into
+        ``jobs``)."""
+        circuit = self._circuit(key, uses=0 if self._universe else len(members))
+        if circuit is DEFERRED:  # no universe: the key is every fact, one answer
+            answer = self._reference.query(memo_keys[rows[members[0]]])
+            for r in members:
+                out[rows[r]] = answer
+                self._remember(memo_keys[rows[r]], answer)
+            self._stats["fallbacks"] += len(members)
+            self._stats["deferred"] += len(members)
+            return -1
+        parts = [(None, circuit)] if circuit is not None else (
+            self._parts(key) if self._universe else None)
+        if parts is None:  # past the limits: smaller circuits, then the reference
+            seen = [(rows[r], memo_keys[rows[r]], atoms(r)) for r in members]
+            self._seen_jobs(key, seen, out, jobs, job_members)
+            return -1
+        plan = self._plans[key] = len(self._plan_keys)
+        self._plan_keys.append(key)
+        if plan == len(self._plan_parts):  # (room doubled)
+            room = max(plan, 64)
+            self._plan_slots = np.concatenate([self._plan_slots, np.full(
+                (room, self._plan_slots.shape[1]), -1, dtype=np.int64)])
+            self._plan_offsets = np.concatenate([self._plan_offsets, np.zeros(
+                (room, self._plan_offsets.shape[1]), dtype=np.int64)])
+            self._plan_parts = np.concatenate([self._plan_parts, np.zeros(room, dtype=bool)])
+        all_labels = tuple(range(len(self.pack.labels)))
+        self._plan_slots[plan] = -1
+        for k, (label_cols, part) in enumerate(parts):
+            self._plan_slots[plan, k] = self._slot(part)
+            self._plan_offsets[plan, k] = self._library.columns(
+                all_labels if label_cols is None else label_cols)
+        self._plan_parts[plan] = circuit is None
+        return plan
+
+    def _memo_misses(self, batch: Sequence[Sequence[str]], out: np.ndarray
+                     ) -> tuple[list[int], list[tuple[str, ...]]]:
+        """Answers the states the memo holds; the indices of the others, and every state's
+        memo key."""
+        memo, todo = self._memo, []
+        memo_keys = [tuple(facts) for facts in batch]
+        for i, memo_key in enumerate(memo_keys):
+            hit = memo.get(memo_key)
+            if hit is None:
+                todo.append(i)
+            else:
+                memo.move_to_end(memo_key)
+                out[i] = hit
+        self._stats["memo_hits"] += len(batch) - len(todo)
+        return todo, memo_keys
+
+    def _read(self, states: Sequence[Sequence[str]]):
+        """The states' facts, read together (a dictionary lookup per fact, the rest compiled):
+        ``(plain, keys, weights, atoms)``.
+
+        ``plain[s]``: state ``s`` is plain ground facts (the others go to the reference
+        engine); the plain ones are the rows of ``weights``, in order: ``[rows, universe]``
+        probabilities, an absent atom 0. ``keys``: each row's key (its facts outside the
+        universe, baked into its circuit). ``atoms(r)``: row ``r``'s universe atoms,
+        ``{column: weight}``."""
+        n = len(states)
+        counts = np.fromiter(map(len, states), np.int64, n)
+        get = self._fact_ids.get
+        ids = np.fromiter(map(get, chain.from_iterable(states), repeat(-1)), np.int64,
+                          int(counts.sum()))
+        if ids.size and ids.min() < 0:  # facts not met before
+            facts = list(chain.from_iterable(states))
+            for j in np.flatnonzero(ids < 0).tolist():
+                fid = get(facts[j])
+                ids[j] = self._parse(facts[j]) if fid is None else fid
+        plain, weights, present, k_ids, per_row = _layout(
+            ids, counts, self._fact_cols, self._fact_probs, max(len(self._universe), 1))
+        k_ids = k_ids.tolist()
+        n_rows = len(per_row)
+        if n_rows and per_row.min() == per_row.max():  # as many in every state: one zip
+            per = int(per_row[0])
+            rows_ids = list(zip(*[iter(k_ids)] * per)) if per else [()] * n_rows
+        else:
+            ends = np.cumsum(per_row).tolist()
+            rows_ids = [tuple(k_ids[a:b]) for a, b in zip([0] + ends, ends)]
+        keys = list(map(self._keys.get, rows_ids))
+        if None in keys:
+            keys = [self._key(ids) if key is None else key for ids, key in zip(rows_ids, keys)]
+
+        def atoms(r: int) -> dict[int, float]:
+            return {c: weights[r, c] for c in np.flatnonzero(present[r]).tolist()}
+
+        return plain, keys, weights, atoms
 
     def _slot(self, circuit: Circuit) -> int:
         """``circuit``'s slot in the library (registered on first use)."""
