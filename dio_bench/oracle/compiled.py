@@ -24,7 +24,9 @@ states share its batch. A product that only sums use is computed inside each of 
 products, most of an SDD's circuit), with the same roundings in the same order: the answers
 are the same bits as the circuit's node by node. Nodes are computed depth first and their
 rows reused, so the block of values stays in the cache. A key met again reuses the circuits
-it was answered from (its *plan*), without looking them up.
+it was answered from (its *plan*), without looking them up. Around the interpreter, a batch
+costs a dictionary lookup per fact: a fact met is parsed once to an id, a compiled kernel lays
+the ids out into weights and key facts, and the entries are gathered from a table of plans.
 
 Every compilation runs in a bounded worker process (:mod:`dio_bench.oracle.bounded`: a time
 and a memory limit, in any thread). Past a limit the engine falls back, exactly, first to one
