@@ -124,6 +124,20 @@ def test_circuit_cache_is_bounded():
     assert s["deferred"] == 4 and s["fallbacks"] == 4
 
 
+def test_the_facts_and_keys_read_are_bounded():
+    """The facts met and the keys made of them are kept between batches, up to
+    ``max_parsed`` each (renewed between batches): a few facts can make many keys."""
+    no_universe = THREATS.replace("dio_input", "% dio_input") + "obstacle(_) :- fail.\n"
+    pack = RulePack.from_string(no_universe)
+    engine = CompiledEngine(pack, max_parsed=8, max_memo=0, disk_cache=False)
+    reference = Oracle(pack, engine="reference")
+    pool = [f"{p}::obstacle({o})." for o in (1, 2, 3) for p in (0.2, 0.7)]  # 6 facts, 64 keys
+    for k in range(64):
+        facts = [fact for j, fact in enumerate(pool) if (k >> j) & 1]
+        assert np.allclose(engine.query_batch([facts]), reference.query_batch([facts]), atol=1e-9)
+        assert len(engine._fact_items) <= 8 and len(engine._keys) <= 8
+
+
 def test_a_renewed_library_keeps_every_batch_exact():
     """The interpreter's library of circuits is renewed when it holds too many slots; a batch
     whose keys need more slots than that still names one library (and key plans of an earlier

@@ -1188,6 +1188,8 @@ class CompiledEngine:
         if len(self._fact_items) >= self.max_parsed:
             self._fact_ids.clear()
             self._fact_items.clear()
+            self._keys.clear()  # (the keys name facts by id)
+        if len(self._keys) >= self.max_parsed:  # (few facts can make many keys)
             self._keys.clear()
         stats = self._stats
         if self.max_memo > 0:
