@@ -982,6 +982,7 @@ class CompiledEngine:
         #: table: its circuits' slots (-1 past them) and output offsets, and whether they are
         #: per label group
         self._plans: dict[frozenset, int] = {}
+        self._plans_generation = 0  # the library's generation they name slots of
         self._plan_keys: list[frozenset] = []
         self._plan_slots = np.full((0, max(len(pack.labels), 1)), -1, dtype=np.int64)
         self._plan_offsets = np.zeros_like(self._plan_slots)
@@ -1177,20 +1178,7 @@ class CompiledEngine:
     def query_batch(self, batch: Sequence[Sequence[str]]) -> np.ndarray:
         """``[batch, labels]`` probabilities, columns in label declaration order."""
         out = np.empty((len(batch), len(self.pack.labels)))
-        # the bounded tables are renewed between batches (a batch's rows name their entries)
-        if len(self._library) > self.max_slots or len(self._plans) >= self.max_circuits:
-            # evicted circuits' slots: the library anew, and with it the plans
-            if len(self._library) > self.max_slots:
-                self._library = Library()
-                self._generation += 1
-            self._plans.clear()
-            self._plan_keys.clear()
-        if len(self._fact_items) >= self.max_parsed:
-            self._fact_ids.clear()
-            self._fact_items.clear()
-            self._keys.clear()  # (the keys name facts by id)
-        if len(self._keys) >= self.max_parsed:  # (few facts can make many keys)
-            self._keys.clear()
+        self._renew_tables()
         stats = self._stats
         if self.max_memo > 0:
             todo, memo_keys = self._memo_misses(batch, out)
@@ -1245,6 +1233,25 @@ class CompiledEngine:
         stats["states"] += len(batch)
         stats["batches"] += 1
         return out
+
+    def _renew_tables(self) -> None:
+        """The bounded tables, renewed when full, between batches (a batch's rows name their
+        entries): the library (evicted circuits' slots) and with it the plans; the plans
+        (bounded like the circuit cache); the facts read, and with them the keys (which name
+        facts by id); the keys (a few facts can make many)."""
+        if len(self._library) > self.max_slots:
+            self._library = Library()
+            self._generation += 1
+        if self._generation != self._plans_generation or len(self._plans) >= self.max_circuits:
+            self._plans.clear()
+            self._plan_keys.clear()
+            self._plans_generation = self._generation
+        if len(self._fact_items) >= self.max_parsed:
+            self._fact_ids.clear()
+            self._fact_items.clear()
+            self._keys.clear()
+        if len(self._keys) >= self.max_parsed:
+            self._keys.clear()
 
     def _plan(self, key: frozenset, members: list[int], rows: list[int], memo_keys, out,
               atoms, jobs: list, job_members: list) -> int:
