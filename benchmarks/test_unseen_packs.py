@@ -2,9 +2,10 @@
 declared input atoms, a key, negation (benchmarks/packs/). Per pack: the first batch's time
 (compilations included); distinct states/s at batch 64 on *fresh* states (drawn after the
 warm-up, none seen before, as training meets them) with the answer memo off, the median of
-three passes, wall-clock and in this process's CPU time (which a busy machine inflates less);
-the reference engine's states/s; and the engine's counters (compilations, limits hit,
-fallbacks). Measures only; the compiled engine's exactness is tests/test_oracle.py's."""
+the passes over at least ``WINDOW_S`` seconds, wall-clock and in this process's CPU time
+(which a busy machine inflates less), with the slowest and fastest pass; the reference
+engine's states/s; and the engine's counters (compilations, limits hit, fallbacks). Measures
+only; the compiled engine's exactness is tests/test_oracle.py's."""
 
 from __future__ import annotations
 
@@ -27,9 +28,12 @@ FRESH = 4096
 #: coins and the vtree ordered by input atom, they compile: docs/performance.md)
 PACK_FILES = ["movers.pl", "movers_heading.pl", "movers_pairs.pl", "movers_jam.pl"]
 REFERENCE_STATES = 10
-#: passes over the fresh states (the rate is their median: one pass is at the mercy of a busy
-#: moment of the machine)
+#: passes over the fresh states: at least ``PASSES``, for at least ``WINDOW_S`` seconds (the
+#: rate is their median). A pass of 4,096 states takes 10-40 ms, and this VM has slow moments
+#: of about a second at 0.6x (benchmarks/engine_steadiness.py): three passes in a row fell
+#: inside one whole, so a run measured the moment, not the engine
 PASSES = 3
+WINDOW_S = 5.0
 
 
 def movers_states(n: int, seed: int = 0, inputs: Sequence[str] | None = None,
@@ -67,7 +71,9 @@ def test_unseen_pack_rates(benchmark, pack):
         oracle.engine.max_memo = 0  # then every fresh state through a circuit
         batches = [fresh[i:i + 64] for i in range(0, n, 64)]
         rates, cpu_rates = [], []
-        for _ in range(PASSES):  # (with the memo off, every pass is the same work)
+        start = time.perf_counter()
+        # (with the memo off, every pass is the same work)
+        while len(rates) < PASSES or time.perf_counter() - start < WINDOW_S:
             t0, c0 = time.perf_counter(), time.process_time()
             for batch in batches:
                 oracle.query_batch(batch)
@@ -85,6 +91,8 @@ def test_unseen_pack_rates(benchmark, pack):
         stats = oracle.stats()
         return {"first batch s": first, "fresh distinct states/s (batch 64)": warm,
                 "the same, CPU time": float(np.median(cpu_rates)),
+                "slowest pass": float(np.min(rates)), "fastest pass": float(np.max(rates)),
+                "passes": float(len(rates)),
                 "reference states/s": ref, "compiled / reference": warm / ref,
                 **{k: float(stats[k]) for k in ("compilations", "limit_exceeded", "fallbacks",
                                                 "part_states", "cached_circuits")}}
