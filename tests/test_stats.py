@@ -5,14 +5,34 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from dio_bench.report.stats import (exact_mcnemar, holm, iqm, paired_difference, pairs,
-                                    probability_of_improvement, signed_rank_p)
+from scipy import stats
+
+from dio_bench.report.stats import (exact_mcnemar, holm, iqm, iqm_point, paired_difference,
+                                    pairs, probability_of_improvement, signed_rank_p)
 
 
 def test_iqm_is_the_mean_of_the_middle_half():
     est = iqm([1, 2, 3, 4, 100, 5, 6, 7], all_n=True)  # the outlier and the smallest trimmed
     assert est.point == pytest.approx(np.mean([3, 4, 5, 6])) and est.n == 8
     assert est.low <= est.point <= est.high
+
+
+def test_iqm_point_is_scipys_trim_mean_to_the_bit():
+    # the committed pages' intervals were computed with scipy's trim_mean: the faster one must
+    # give the same bits, or every page would change (ties, NaN, 1-D, 2-D along either axis)
+    rng = np.random.default_rng(7)
+    for case in range(3000):
+        n = int(rng.integers(1, 45))
+        x = rng.normal(size=(int(rng.integers(1, 20)), n) if case % 3 == 0 else n)
+        x *= 10 ** rng.uniform(-3, 4)
+        if case % 4 == 0:
+            x = np.round(x)
+        if case % 50 == 0:
+            x.flat[rng.integers(x.size)] = np.nan
+        for axis in range(x.ndim):
+            want, got = stats.trim_mean(x, 0.25, axis=axis), iqm_point(x, axis=axis)
+            assert np.shape(got) == np.shape(want), (case, axis)
+            assert np.asarray(got).tobytes() == np.asarray(want).tobytes(), (case, axis)
 
 
 def test_interval_is_reproducible_and_independent_of_seed_order():

@@ -86,8 +86,20 @@ def _clean(values) -> np.ndarray:
 
 
 def iqm_point(x: np.ndarray, axis: int = -1) -> np.ndarray:
-    """Interquartile mean: the mean of the middle 50% of the values."""
-    return stats.trim_mean(x, 0.25, axis=axis)
+    """Interquartile mean: the mean of the middle 50% of the values along ``axis``.
+
+    ``scipy.stats.trim_mean(x, 0.25, axis=axis)`` to the bit, the same partition and the same
+    mean, without its per-call checks: the bootstrap calls this tens of thousands of times
+    per page regeneration (`dio-bench leaderboard` from the export took 0.89x the time;
+    tests/test_stats.py holds the two equal)."""
+    x = np.asarray(x, dtype=np.float64)
+    if x.size == 0 or np.isnan(x).any():  # (scipy's own way: NaN, or its NaN path)
+        return stats.trim_mean(x, 0.25, axis=axis)
+    # scipy takes the axis last, and a mean's bits depend on the layout it runs over
+    x = np.moveaxis(x, axis, -1)
+    n = x.shape[-1]
+    cut = int(0.25 * n)
+    return np.mean(np.partition(x, (cut, n - cut - 1), -1)[..., cut:n - cut], axis=-1)
 
 
 def _bootstrap(data: tuple[np.ndarray, ...], statistic, paired: bool = False) -> tuple[float, float]:
