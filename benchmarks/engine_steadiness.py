@@ -29,20 +29,20 @@ from engine_side_by_side import BATCH, FRESH, states  # noqa: E402
 from dio_bench.oracle import compiled  # noqa: E402
 
 
-def captured_calls(engine, fresh: list) -> list[tuple]:
-    """The interpreter's arguments for each batch of ``fresh`` (``out`` copied, so that a
-    replay writes into an array of its own)."""
+def captured_calls(engine, batches: list) -> list[tuple]:
+    """The interpreter's arguments for each of ``batches`` (``out``, the last, copied, so that
+    a replay writes into an array of its own)."""
     calls: list[tuple] = []
     interpret = compiled._interpret
 
     def capture(*args):
-        calls.append(args[:-2] + (args[-2].copy(), args[-1]))
+        calls.append(args[:-1] + (args[-1].copy(),))
         interpret(*args)
 
     compiled._interpret = capture
     try:
-        for i in range(0, FRESH, BATCH):
-            engine.query_batch(fresh[i:i + BATCH])
+        for batch in batches:
+            engine.query_batch(batch)
     finally:
         compiled._interpret = interpret
     return calls
@@ -57,13 +57,14 @@ def main() -> None:
     oracle, warm, fresh = states(args.target)
     engine = compiled.CompiledEngine(oracle.pack, max_memo=0)  # (circuits from the disk cache)
     engine.query_batch(warm)
-    calls = captured_calls(engine, fresh)
+    batches = [fresh[i:i + BATCH] for i in range(0, FRESH, BATCH)]  # (sliced once, untimed)
+    calls = captured_calls(engine, batches)
     rounds: list[tuple[float, float, float]] = []
     start = time.perf_counter()
     while time.perf_counter() - start < args.seconds:
         t0 = time.perf_counter()
-        for i in range(0, FRESH, BATCH):
-            engine.query_batch(fresh[i:i + BATCH])
+        for batch in batches:
+            engine.query_batch(batch)
         t1 = time.perf_counter()
         for call in calls:
             compiled._interpret(*call)
