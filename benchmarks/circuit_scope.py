@@ -16,6 +16,7 @@ It measures circuits, not time: the counts are the same on any machine.
 from __future__ import annotations
 
 import argparse
+import inspect
 import sys
 import warnings
 from pathlib import Path
@@ -23,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from engine_side_by_side import BATCH, FRESH, states  # noqa: E402
+from engine_side_by_side import batches, warm_engine  # noqa: E402
 from engine_steadiness import captured_calls  # noqa: E402
 
 from dio_bench.oracle import compiled  # noqa: E402
@@ -50,9 +51,11 @@ def touched(engine: compiled.CompiledEngine, batches: list) -> np.ndarray:
     touched)``, touched: in nodes whose scope meets an atom present in the entry's state."""
     scopes: dict[bytes, np.ndarray] = {}
     counts = []
+    signature = inspect.signature(compiled._interpret)
     for call in captured_calls(engine, batches):
-        weights, slots, rows = call[-7], call[-6], call[-5]
-        for slot, row in zip(slots.tolist(), rows.tolist()):
+        args = signature.bind(*call).arguments
+        weights = args["weights"]
+        for slot, row in zip(args["e_slot"].tolist(), args["e_row"].tolist()):
             circuit = engine._library._slots[slot][1]
             scope = scopes.get(circuit.structure)
             if scope is None:
@@ -71,10 +74,8 @@ def main() -> None:
     args = parser.parse_args()
     warnings.simplefilter("ignore")  # (the packs past the bound warn once each)
     for target in args.targets:
-        oracle, warm, fresh = states(target)
-        engine = compiled.CompiledEngine(oracle.pack, max_memo=0)
-        engine.query_batch(warm)
-        counts = touched(engine, [fresh[i:i + BATCH] for i in range(0, FRESH, BATCH)])
+        engine, fresh = warm_engine(target)
+        counts = touched(engine, batches(fresh))
         share = counts[:, 1] / np.maximum(counts[:, 0], 1)
         print(f"{target}: {len(counts)} entries, {counts[:, 0].sum():,} operands; in nodes "
               f"that meet a present atom {counts[:, 1].sum() / counts[:, 0].sum():.3f} of the "

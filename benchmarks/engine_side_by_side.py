@@ -75,6 +75,11 @@ class _InProcess:
                 {k: getattr(circuit, k) for k in self.module.Circuit.ARRAYS})
 
 
+def batches(fresh: list) -> list[list]:
+    """``fresh`` in batches of ``BATCH``, in order."""
+    return [fresh[i:i + BATCH] for i in range(0, len(fresh), BATCH)]
+
+
 def states(target: str) -> tuple[Oracle, list, list]:
     """The oracle, warm-up states and fresh states of a pack or scenario."""
     if target.endswith(".pl"):
@@ -93,6 +98,15 @@ def states(target: str) -> tuple[Oracle, list, list]:
     return oracle, distinct[:half], (fresh * (FRESH // len(fresh) + 1))[:FRESH]
 
 
+def warm_engine(target: str) -> tuple[compiled.CompiledEngine, list]:
+    """The working tree's engine (answer memo off, circuits from the disk cache) after the
+    target's warm-up states, and its fresh states."""
+    oracle, warm, fresh = states(target)
+    engine = compiled.CompiledEngine(oracle.pack, max_memo=0)
+    engine.query_batch(warm)
+    return engine, fresh
+
+
 def compare(target: str, before, rounds: int) -> str:
     oracle, warm, fresh = states(target)
     # no disk cache: each engine's circuits are its own compilations
@@ -106,7 +120,7 @@ def compare(target: str, before, rounds: int) -> str:
         for name, engine in engines.items():
             t0, n = time.process_time(), 0
             while True:
-                out = [engine.query_batch(fresh[i:i + BATCH]) for i in range(0, FRESH, BATCH)]
+                out = [engine.query_batch(batch) for batch in batches(fresh)]
                 n += FRESH
                 if time.process_time() - t0 >= 0.5:
                     break

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).parent))
-from engine_side_by_side import BATCH, FRESH, states  # noqa: E402
+from engine_side_by_side import FRESH, batches, warm_engine  # noqa: E402
 
 from dio_bench.oracle import compiled  # noqa: E402
 
@@ -54,16 +54,14 @@ def main() -> None:
     parser.add_argument("--seconds", type=float, default=60.0)
     args = parser.parse_args()
     warnings.simplefilter("ignore")  # (the packs past the bound warn once each)
-    oracle, warm, fresh = states(args.target)
-    engine = compiled.CompiledEngine(oracle.pack, max_memo=0)  # (circuits from the disk cache)
-    engine.query_batch(warm)
-    batches = [fresh[i:i + BATCH] for i in range(0, FRESH, BATCH)]  # (sliced once, untimed)
-    calls = captured_calls(engine, batches)
+    engine, fresh = warm_engine(args.target)
+    fresh_batches = batches(fresh)  # (sliced once, untimed)
+    calls = captured_calls(engine, fresh_batches)
     rounds: list[tuple[float, float, float]] = []
     start = time.perf_counter()
     while time.perf_counter() - start < args.seconds:
         t0 = time.perf_counter()
-        for batch in batches:
+        for batch in fresh_batches:
             engine.query_batch(batch)
         t1 = time.perf_counter()
         for call in calls:
