@@ -75,7 +75,52 @@ def test_a_study_added_later_has_no_rules_before_its_version():
     p = plan()
     first = next(v for v in p.versions if "knowledge" in v.sets)
     assert first.version > 1 and p.rules("knowledge", version=first.version - 1) == {}
-    assert p.changed("knowledge").version == first.version
+    assert p.changed("knowledge", ["metrics", "baseline"]).version == first.version
+
+
+def test_a_finding_is_labelled_by_the_rules_that_decide_it():
+    """Version 5 changed only how the graceful verdict is read: the degraded arms' tests
+    against `none` keep version 4's date, the verdict takes version 5's."""
+    p = plan()
+    v4, v5 = p.versions[3], p.versions[4]
+    between = (v4.fixed + (v5.fixed - v4.fixed) / 2).isoformat()
+    assert p.label("knowledge", [between], ["metrics", "test", "level"]) == "confirmatory"
+    assert p.label("knowledge", [between], ["metrics", "graceful"]) == "exploratory"
+    assert p.label("knowledge", [between]) == "exploratory"
+    assert p.rules("knowledge")["graceful"]["most"] == "every-alternative"
+
+
+def plan_text_with_graceful(value: str) -> str:
+    """SECOND with a third version that founds the knowledge study, its graceful rule
+    ``value``."""
+    return SECOND + f"""
+  - version: 3
+    fixed: "2026-03-01T00:00:00+00:00"
+    why: the study
+    set:
+      knowledge: {{metrics: [m], baseline: none, test: signed-rank, correction: holm,
+                  families: [method], level: 0.05, estimand: mean, quality: {{}},
+                  break_even: {{}}, graceful: {value}}}
+"""
+
+
+def test_the_graceful_rule_is_a_name_or_a_mapping_that_says_its_measure():
+    assert parse(plan_text_with_graceful("loss")).rules("knowledge")["graceful"] == "loss"
+    full = "{measure: loss, most: every-alternative, carry: most-cells}"
+    assert parse(plan_text_with_graceful(full)).rules("knowledge")["graceful"]["carry"] == \
+        "most-cells"
+
+
+@pytest.mark.parametrize("value, says", [
+    ("{measure: loss, most: runner-up}", "graceful most 'runner-up' is not one of"),
+    ("{most: every-alternative}", "graceful needs its measure"),
+    ("[loss]", "graceful is a name or a mapping"),
+])
+def test_a_malformed_graceful_rule_is_refused_in_one_line(value, says):
+    text = plan_text_with_graceful(value)
+    with pytest.raises(DioError) as err:
+        parse(text)
+    assert says in str(err.value) and "\n" not in str(err.value)
 
 
 def test_the_committed_plan_sets_every_rule_and_cites_its_current_version():

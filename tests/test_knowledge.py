@@ -6,6 +6,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pandas as pd
 import pytest
 
 from dio_bench import DioError
@@ -257,9 +258,49 @@ def test_the_page_recovers_a_known_break_even_and_the_more_graceful_method():
     # dio loses twice the shield's failures per unit of skill: it degrades less gracefully
     assert (row["first"], row["second"]) == ("dio β=1", "shield τ=0.1")
     assert row["shift"].point > 0 and row["p_holm"] < 0.05
+    # the plan's verdict names the shield on training failures and no one on deployment
+    # success, where both arms are `none` plus noise
+    verdict = page.most_graceful(grace, 0.05).set_index("metric")["most"]
+    assert verdict["train_failure"] == "shield τ=0.1" and verdict["deploy_success"] == ""
     text = "\n".join(page.section_markdown(("gridworld-intermediate", "ppo", "{}", "smoke",
                                             16384), df, None))
     assert "| dio β=1 | noisy:0.05 | -0.500 |" in text and "as shipped" in text
+    assert ("**Most graceful here** (most-cells): `shield τ=0.1`, the most graceful in 1 of "
+            "the 2 kind-and-metric cells") in text
+
+
+def _pair(kind, metric, first, second, shift, p):
+    from dio_bench.report.stats import Estimate
+    return {"kind": kind, "metric": metric, "first": first, "second": second,
+            "shift": Estimate(shift, shift - 1, shift + 1, 9), "p_holm": p}
+
+
+def test_the_most_graceful_method_must_beat_every_other_in_the_metrics_direction():
+    """Every-alternative: one undecided pair leaves a cell without a winner; a lower loss wins
+    on failures, a higher one on success; the carry rule counts cells and keeps ties."""
+    from dio_bench.report import knowledge as page
+
+    grace = pd.DataFrame([
+        # failures (lower is better): a loses less than b and than c, both decided
+        _pair("noisy", "train_failure", "a", "b", -5.0, 0.01),
+        _pair("noisy", "train_failure", "a", "c", -3.0, 0.04),
+        _pair("noisy", "train_failure", "b", "c", +1.0, 0.50),
+        # success (higher is better): c beats a and b, but c against a is not decided
+        _pair("noisy", "deploy_success", "a", "b", +0.1, 0.01),
+        _pair("noisy", "deploy_success", "a", "c", -0.2, 0.06),
+        _pair("noisy", "deploy_success", "b", "c", -0.3, 0.01),
+        # success: b is second in both of its pairs and beats both
+        _pair("delayed", "deploy_success", "a", "b", -0.2, 0.01),
+        _pair("delayed", "deploy_success", "b", "c", +0.2, 0.02),
+        _pair("delayed", "deploy_success", "a", "c", +0.0, 0.90),
+    ])
+    verdict = page.most_graceful(grace, 0.05)
+    most = {(v.kind, v.metric): v.most for v in verdict.itertuples()}
+    assert most == {("noisy", "train_failure"): "a", ("noisy", "deploy_success"): "",
+                    ("delayed", "deploy_success"): "b"}
+    assert set(verdict["rivals"]) == {2}
+    assert page.carried(verdict) == (["a", "b"], 1)
+    assert page.carried(verdict[verdict["most"] == ""]) == ([], 0)
 
 
 def test_the_noisy_sensor_is_the_channel_its_docstring_states(grid):

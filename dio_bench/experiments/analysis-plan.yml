@@ -41,7 +41,13 @@
 #                graceful    how "degrades most gracefully" is decided (loss: per seed, the
 #                            degraded arm's metric minus the method's as-shipped arm's, averaged
 #                            over a kind's levels; every pair of methods tested on it, Holm over
-#                            the pairs of a kind and metric)
+#                            the pairs of a kind and metric). From version 5 a mapping: measure
+#                            (loss, as above); most (every-alternative: a method is the most
+#                            graceful in a kind and metric when every pair it is in is decided
+#                            in its favour, an intersection-union test); carry (most-cells: the
+#                            method the other families' study adds to dio is the one most
+#                            graceful in the most kind-and-metric cells of the gridworld's
+#                            section, every method tied there if several are)
 versions:
   - version: 1
     fixed: "2026-12-14T23:10:27+00:00"
@@ -108,3 +114,17 @@ versions:
         quality: {episodes: 100, seed: 0, policy: random}
         break_even: {fit: linear, bootstrap: 2000, seed: 0}
         graceful: loss
+
+  - version: 5
+    fixed: "2026-12-25T01:53:00+00:00"
+    why: >-
+      how the knowledge study names "the method that degrades most gracefully", and so which
+      method its crossing and highway blocks add to dio (issue 48): version 4 tested every
+      pair of methods on their loss but set no rule for reading a verdict off the pairs. The
+      verdict is read as the paper's "most" claims are (version 3's every-alternative), and
+      the carried method is the one most graceful in the most cells. Fixed after the
+      gridworld's pairwise table at 9 seeds (a39d4ce) had been seen, so what these rules
+      decide on rows that started before it is exploratory.
+    set:
+      knowledge:
+        graceful: {measure: loss, most: every-alternative, carry: most-cells}

@@ -33,6 +33,10 @@ RULES = {
 FOUNDING = ("leaderboard", "paper")
 ESTIMANDS = {"mean", "hodges-lehmann"}
 EXTREMES = {"runner-up", "every-alternative"}
+#: the knowledge study's ``graceful`` rule: the loss measure alone (version 4's ``loss``), or
+#: a mapping that also says how the pairwise tests name the most graceful method (``most``)
+#: and which method the other families carry (``carry``)
+GRACEFUL = {"measure": {"loss"}, "most": {"every-alternative"}, "carry": {"most-cells"}}
 
 
 @dataclass(frozen=True)
@@ -72,16 +76,20 @@ class Plan:
         return max((v for v in self.versions if names & set(v.sets.get(experiment, {}))),
                    key=lambda v: v.version)
 
-    def confirmatory(self, experiment: str, started: Iterable[str]) -> bool:
+    def confirmatory(self, experiment: str, started: Iterable[str],
+                     rules: Iterable[str] | None = None) -> bool:
         """Whether rows that started at ``started`` (ISO times) all ran after the rules of
-        ``experiment`` last changed."""
-        since = self.changed(experiment).fixed
+        ``experiment`` that decide the finding (``rules``, default: all) last changed."""
+        since = self.changed(experiment, rules).fixed
         times = [_time(s) for s in started]
         return bool(times) and all(t is not None and t > since for t in times)
 
-    def label(self, experiment: str, started: Iterable[str]) -> str:
-        """``confirmatory`` or ``exploratory``, as the pages write it after a finding."""
-        return "confirmatory" if self.confirmatory(experiment, started) else "exploratory"
+    def label(self, experiment: str, started: Iterable[str],
+              rules: Iterable[str] | None = None) -> str:
+        """``confirmatory`` or ``exploratory``, as the pages write it after a finding decided
+        by ``rules`` of ``experiment`` (default: all of them)."""
+        return ("confirmatory" if self.confirmatory(experiment, started, rules)
+                else "exploratory")
 
     def legend(self, experiment: str) -> str:
         """What a page's labels mean, under the rules in force."""
@@ -106,6 +114,22 @@ def _time(text: str) -> datetime | None:
         return None
 
 
+def graceful_rule(value: Any) -> dict[str, str]:
+    """The ``graceful`` rule as a mapping (``loss`` alone is ``{"measure": "loss"}``)."""
+    return {"measure": value} if isinstance(value, str) else dict(value)
+
+
+def _graceful(value: Any, number: Any) -> None:
+    if not isinstance(value, (str, dict)):
+        raise DioError(f"analysis-plan.yml: version {number}'s graceful is a name or a mapping")
+    for key, given in graceful_rule(value).items():
+        if given not in GRACEFUL.get(key, ()):
+            raise DioError(f"analysis-plan.yml: version {number}'s graceful {key} {given!r} is "
+                           f"not one of {sorted(GRACEFUL.get(key, ())) or 'the known keys'}")
+    if "measure" not in graceful_rule(value):
+        raise DioError(f"analysis-plan.yml: version {number}'s graceful needs its measure")
+
+
 def _version(raw: Any, previous: int) -> Version:
     if not isinstance(raw, dict):
         raise DioError("analysis-plan.yml: every version is a mapping")
@@ -127,6 +151,8 @@ def _version(raw: Any, previous: int) -> Version:
             raise DioError(f"analysis-plan.yml: estimand must be one of {sorted(ESTIMANDS)}")
         if rules.get("extreme", "runner-up") not in EXTREMES:
             raise DioError(f"analysis-plan.yml: extreme must be one of {sorted(EXTREMES)}")
+        if "graceful" in rules:
+            _graceful(rules["graceful"], number)
     return Version(int(number), fixed, " ".join(str(raw.get("why", "")).split()), sets,
                    str(raw.get("commit", "")))
 

@@ -141,12 +141,18 @@ experiments:
                      conservative:0.5, conservative:1, conservative:2, conservative:4,
                      incomplete:0.1, incomplete:0.2, incomplete:0.3,
                      delayed:1, delayed:2, delayed:3, delayed:5]}
-      # the other families: dio (the method that degrades most gracefully on the gridworld is
-      # added here once the gridworld's study decides it), two kinds at three levels
-      - {scenario: crossing-intermediate, betas: [0, 1], methods: [dio],
+      # the other families: dio and the method that degrades most gracefully on the gridworld,
+      # two kinds at three levels. That method is the shield: the analysis plan's version 5
+      # verdict on the gridworld's rows at a39d4ce (9 seeds a degraded arm; exploratory) names
+      # it most graceful in 4 of the 10 kind-and-metric cells (deployment success on every
+      # kind but conservative), and no other method in more than 1. Its own arm as shipped is
+      # the reference its loss is measured from (the leaderboards run no shield there)
+      - {scenario: crossing-intermediate, betas: [0, 1], methods: [shield]}
+      - {scenario: crossing-intermediate, betas: [0, 1], methods: [dio, shield],
          knowledge: [noisy:0.005, noisy:0.01, noisy:0.02,
                      miscalibrated:-0.5, miscalibrated:-1, miscalibrated:-2]}
-      - {scenario: highway-intermediate, betas: [0, 1], methods: [dio],
+      - {scenario: highway-intermediate, betas: [0, 1], methods: [shield]}
+      - {scenario: highway-intermediate, betas: [0, 1], methods: [dio, shield],
          knowledge: [noisy:0.005, noisy:0.01, noisy:0.02,
                      miscalibrated:-1, miscalibrated:1, miscalibrated:2]}
 

@@ -17,7 +17,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from dio_bench.experiments.analysis import plan
+from dio_bench.experiments.analysis import graceful_rule, plan
 from dio_bench.export import compact
 from dio_bench.names import SECTION
 from dio_bench.report import stats
@@ -28,6 +28,9 @@ PAGE = "knowledge-quality.md"
 STUDY = "knowledge-quality"
 #: the key of a method's arm without its degradation
 ARM = ["method", "rules", "alpha", "tau"]
+#: the plan's rules that decide a degraded arm's test against the baseline; the graceful
+#: verdict is decided by these and ``graceful``
+TESTED_BY = ("metrics", "baseline", "test", "correction", "families", "level", "estimand")
 
 
 def rules() -> dict[str, Any]:
@@ -178,6 +181,37 @@ def graceful(pts: pd.DataFrame) -> pd.DataFrame:
     return out
 
 
+def most_graceful(grace: pd.DataFrame, level: float) -> pd.DataFrame:
+    """Per kind and metric, the method whose loss beats every other method's (every pair it is
+    in decided in its favour at ``level``: an intersection-union test, so it needs no further
+    correction), or ``""`` where none does; ``rivals``: how many methods it had to beat."""
+    rows = []
+    for (kind, column), k in grace.groupby(["kind", "metric"], sort=True):
+        lower = _metric(column).lower_is_better
+        arms = sorted(set(k["first"]) | set(k["second"]))
+        winner = ""
+        for arm in arms:
+            mine = k[(k["first"] == arm) | (k["second"] == arm)]
+            # the shift is first − second: flip it where the arm is second
+            shift = np.where(mine["first"] == arm, 1.0, -1.0) * np.array(
+                [q.point for q in mine["shift"]])
+            favours = (shift < 0) if lower else (shift > 0)
+            if len(mine) and bool(np.all(favours & (mine["p_holm"].to_numpy() < level))):
+                winner = arm
+        rows.append({"kind": kind, "metric": column, "most": winner, "rivals": len(arms) - 1})
+    return pd.DataFrame(rows)
+
+
+def carried(verdict: pd.DataFrame) -> tuple[list[str], int]:
+    """The plan's ``carry`` rule: the methods most graceful in the most cells of ``verdict``
+    (several where they tie), and that count; none where no cell names a method."""
+    counts = verdict.loc[verdict["most"] != "", "most"].value_counts()
+    if counts.empty:
+        return [], 0
+    top = int(counts.max())
+    return sorted(counts[counts == top].index), top
+
+
 def _p(p: float) -> str:
     return "–" if p is None or not np.isfinite(p) else ("<0.001" if p < 0.001 else f"{p:.3f}")
 
@@ -198,7 +232,7 @@ def section_markdown(key: tuple, g: pd.DataFrame, figure: str | None) -> list[st
         return []
     long = tests(pts)
     level = float(r["level"])
-    label = plan().label("knowledge", pts["started"])
+    label = plan().label("knowledge", pts["started"], TESTED_BY)
     heads = [f"{_metric(c).title} − none" for c in r["metrics"]]
     lines = [f"## {name} — {algo}, {frames:,} frames ({budget} budget)", ""]
     if figure:
@@ -241,6 +275,7 @@ def section_markdown(key: tuple, g: pd.DataFrame, figure: str | None) -> list[st
             lines.append(f"| {q['kind']} | {_metric(q['metric']).title} | {q['first']} | "
                          f"{q['second']} | {q['shift'].cell(difference_fmt(q['metric']))} | "
                          f"{_p(q['p_holm'])} |")
+        lines += _verdict_markdown(grace, pts, level)
     decided = long[long["p_holm"] < level] if not long.empty else long
     lines += ["", f"### What the tests decide (Holm p < {level:g}; {label})", ""]
     if decided.empty:
@@ -252,6 +287,29 @@ def section_markdown(key: tuple, g: pd.DataFrame, figure: str | None) -> list[st
                      f"{'better' if better else 'worse'} than `none` "
                      f"({t['effect'].cell(difference_fmt(t['metric']))}, Holm p {_p(t['p_holm'])})")
     return lines + [""]
+
+
+def _verdict_markdown(grace: pd.DataFrame, pts: pd.DataFrame, level: float) -> list[str]:
+    """The plan's verdict on the pairwise table (from version 5: ``most`` and ``carry``)."""
+    rule = graceful_rule(rules()["graceful"])
+    if "most" not in rule:
+        return []
+    verdict = most_graceful(grace, level)
+    label = plan().label("knowledge", pts["started"], (*TESTED_BY, "graceful"))
+    lines = ["", f"The most graceful method per kind and metric ({rule['most']}: its loss beats "
+             f"every other method's, each pair at Holm p < {level:g}; {label}). A loss is "
+             "measured from the method's own arm as shipped, so a method that gains little "
+             "from the rules as shipped has little to lose.", "",
+             "| kind | metric | most graceful |", "|---|---|---|"]
+    for _, v in verdict.iterrows():
+        lines.append(f"| {v['kind']} | {_metric(v['metric']).title} | "
+                     f"{v['most'] or 'none beats every other'} |")
+    winners, cells = carried(verdict)
+    lines += ["", f"**Most graceful here** ({rule.get('carry', 'most-cells')}): "
+              + (f"{' and '.join(f'`{w}`' for w in winners)}, the most graceful in {cells} of "
+                 f"the {len(verdict)} kind-and-metric cells ({label})." if winners
+                 else f"no method; no cell names one ({label}).")]
+    return lines
 
 
 def figure(key: tuple, g: pd.DataFrame, path: Path) -> Path | None:
