@@ -10,6 +10,10 @@ same batches of 64 fresh states with the answer memo off, in alternating rounds 
 median over rounds of the per-round ratio. The answers are compared bit for bit (else their
 largest difference is printed).
 
+With ``--before tables-off`` the engine compared is the working tree's own with its tables
+switched off (``CompiledEngine(tables=False)``): both engines then read their circuits from
+the disk cache, so only the evaluation differs.
+
 The earlier engine is ``dio_bench/oracle/compiled.py`` as committed at ``--before``, loaded
 as a module of its own beside the current package (so it must be import-compatible with it);
 its interpreter is compiled afresh, not read from numba's cache, and its circuits with coins
@@ -110,8 +114,12 @@ def warm_engine(target: str) -> tuple[compiled.CompiledEngine, list]:
 def compare(target: str, before, rounds: int) -> str:
     oracle, warm, fresh = states(target)
     # no disk cache: each engine's circuits are its own compilations
-    engines = {"before": before.CompiledEngine(oracle.pack, max_memo=0, disk_cache=False),
-               "now": compiled.CompiledEngine(oracle.pack, max_memo=0, disk_cache=False)}
+    if before is None:  # the working tree's engine without its tables, the same circuits
+        engines = {"before": compiled.CompiledEngine(oracle.pack, max_memo=0, tables=False),
+                   "now": compiled.CompiledEngine(oracle.pack, max_memo=0)}
+    else:
+        engines = {"before": before.CompiledEngine(oracle.pack, max_memo=0, disk_cache=False),
+                   "now": compiled.CompiledEngine(oracle.pack, max_memo=0, disk_cache=False)}
     for engine in engines.values():
         engine.query_batch(warm)
     rates: dict[str, list[float]] = {name: [] for name in engines}
@@ -139,11 +147,12 @@ def compare(target: str, before, rounds: int) -> str:
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("targets", nargs="+", help="packs of benchmarks/packs/ or scenarios")
-    parser.add_argument("--before", required=True, help="the git revision to compare with")
+    parser.add_argument("--before", required=True, help="the git revision to compare with, "
+                        "or tables-off: the working tree's engine without its tables")
     parser.add_argument("--rounds", type=int, default=5)
     args = parser.parse_args()
     warnings.simplefilter("ignore")  # (the packs past the bound warn once each)
-    before = engine_module(args.before)
+    before = None if args.before == "tables-off" else engine_module(args.before)
     for target in args.targets:
         print(compare(target, before, args.rounds), flush=True)
 

@@ -431,6 +431,55 @@ def test_a_batch_answers_each_state_as_it_alone_would(program, batch, rules_at):
         np.testing.assert_array_equal(together.query_batch(batch), expect)
 
 
+def _tables_everywhere(mp) -> None:
+    """Tables for every circuit, of scopes up to 2 atoms (THREATS' circuits are small)."""
+    from dio_bench.oracle import compiled
+    mp.setattr(compiled, "_TABLE_MIN_OPERANDS", 0)
+    mp.setattr(compiled, "_TABLE_SAVING", 0.0)
+    mp.setattr(compiled, "_TABLE_BITS", 2)
+
+
+def test_tables_give_the_circuits_bits_on_plain_states_and_step_aside_for_the_others():
+    """A circuit's small parts looked up (states whose atoms are present or absent) answer the
+    bits of node by node; a state with a probabilistic atom is computed in full, in the same
+    batch; the tables are really used (their nodes replace computed ones)."""
+    from dio_bench.oracle.compiled import _CODE, _TABLE
+
+    pack = RulePack.from_string(THREATS + "dio_label(jam, -1).\n"
+                                "jam :- move(O, D), move(O2, D), O < O2.\n")
+    with pytest.MonkeyPatch.context() as mp:
+        _tables_everywhere(mp)
+        circuit = compile_circuit(pack, sorted(pack.inputs), coins=True)
+        tabulated = circuit.tabulated
+    assert tabulated is not None and (tabulated.schedule.op == _TABLE).any()
+    assert (tabulated.schedule.op == _CODE).any()
+    assert len(tabulated.schedule.op) < len(circuit.schedule.op)
+    n = len(circuit.params)
+    plain = ((np.arange(2 ** n)[:, None] >> np.arange(n)) & 1).astype(float)
+    mixed = np.vstack([plain, np.random.default_rng(3).random((9, n)), plain[::-1]])
+    mixed[-1, 0] = 0.5  # one probabilistic atom among plain ones
+    for weights in (plain, mixed):
+        assert np.array_equal(circuit.evaluate(weights), _node_by_node(circuit, weights))
+
+
+@settings(max_examples=max(EXAMPLES // 2, 1), deadline=None,
+          suppress_health_check=[HealthCheck.too_slow])
+@given(program=programs(), batch=st.lists(fact_sets, min_size=1, max_size=12))
+def test_tables_answer_every_state_as_the_full_circuit_does(program, batch):
+    """With tables for every circuit, each answer is bit for bit the engine's without them."""
+    pack = RulePack.from_string(program)
+    without = CompiledEngine(pack, max_memo=0, disk_cache=False)
+    for facts in batch:  # (every circuit compiled: a key's first sighting may be the reference's)
+        without.query(facts)
+    expect = np.array([without.query(facts) for facts in batch])
+    with pytest.MonkeyPatch.context() as mp:
+        _tables_everywhere(mp)
+        tables = CompiledEngine(pack, max_memo=0, disk_cache=False)
+        for facts in batch:
+            tables.query(facts)
+        np.testing.assert_array_equal(tables.query_batch(batch), expect)
+
+
 # ------------------------------------------------------------------ bounded compilation
 #: the compile limit of the bounded-time property (seconds)
 PROPERTY_LIMIT_S = 2.0

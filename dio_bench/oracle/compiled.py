@@ -23,7 +23,11 @@ sums and products still accumulate left to right, so an answer does not depend o
 states share its batch. A product that only sums use is computed inside each of them (a sum of
 products, most of an SDD's circuit), with the same roundings in the same order: the answers
 are the same bits as the circuit's node by node. Nodes are computed depth first and their
-rows reused, so the block of values stays in the cache. A key met again reuses the circuits
+rows reused, so the block of values stays in the cache. In a large circuit, a node of a few
+universe atoms that a larger node reads is looked up in a table of its 2^k values for the
+states whose atoms are plainly present or absent (:func:`tabulate`; the table computed by the
+same operations, so the same bits), and the nodes below it are not computed; a state with a
+probabilistic atom is computed in full. A key met again reuses the circuits
 it was answered from (its *plan*), without looking them up. Around the interpreter, a batch
 costs a dictionary lookup per fact: a fact met is parsed once to an id, a compiled kernel lays
 the ids out into weights and key facts, and the entries are gathered from a table of plans.
@@ -143,6 +147,11 @@ class Circuit:
                 node_hi[hi - 1] = self.ib[k + 1]
         return _fuse(first, node_op, node_lo, node_hi, self.idx, self.outputs, self.n_nodes)
 
+    @functools.cached_property
+    def tabulated(self) -> "Tabulated | None":
+        """The circuit with its small parts looked up (:func:`tabulate`), or None."""
+        return tabulate(self)
+
     def evaluate(self, weights: np.ndarray) -> np.ndarray:
         """``weights[batch, params]`` (probabilities) -> ``[batch, labels]``."""
         library = Library()
@@ -230,7 +239,13 @@ def _depth_first_schedule(first: int, op: np.ndarray, lo: np.ndarray, hi: np.nda
     """A schedule of the nodes ``first + k`` (operation ``op[k]``, operands
     ``operands[lo[k]:hi[k]]``, in a topological order) computed in :func:`_depth_first`'s
     order, with rows reused (:func:`_reuse_rows`)."""
-    order = _depth_first(first, lo, hi, operands, outputs)
+    return _ordered_schedule(first, _depth_first(first, lo, hi, operands, outputs), op, lo, hi,
+                             operands, outputs)
+
+
+def _ordered_schedule(first: int, order: np.ndarray, op: np.ndarray, lo: np.ndarray,
+                      hi: np.ndarray, operands: np.ndarray, outputs: np.ndarray) -> Schedule:
+    """The schedule of the nodes ``first + k`` computed in ``order``, with rows reused."""
     n_operands = (hi - lo)[order]
     new_hi = np.cumsum(n_operands)
     new_lo = new_hi - n_operands
@@ -353,6 +368,177 @@ def _live(first, node_lo, node_hi, idx, outputs, n_nodes):  # pragma: no cover (
     return live
 
 
+# Tables: a circuit's cell-sized parts looked up instead of computed. Where a state's universe
+# atoms are plainly present or absent (weights 0 and 1, what an adapter's facts are), a node
+# whose inputs are a few atoms takes one of 2^k values; a node of at most _TABLE_BITS atoms that
+# a larger node reads is computed once per assignment when the circuit is registered (by the
+# interpreter's own operations, in its order: the same bits) and looked up per state, and the
+# small nodes below it are not computed at all. On movers_jam.pl's circuit, whose nodes of at
+# most 4 atoms (one cell's movers) hold 0.44 of its operands, that is most of the saving.
+_TABLE, _CODE = 5, 6  # the interpreter's table lookup and its index (a sum of bits times 2^i)
+_TABLE_BITS = 4
+#: a circuit is given tables only when they save at least this share of its operands and it
+#: has at least this many (a small circuit's tables would cost what they save)
+_TABLE_SAVING, _TABLE_MIN_OPERANDS = 0.25, 4096
+
+
+class Tabulated(NamedTuple):
+    """A circuit's schedule with its small parts looked up (:func:`tabulate`): leaves as the
+    circuit's; node ``k`` of ``schedule`` with ``aux[k]`` the offset of its table in
+    ``tables`` (a :data:`_TABLE` node, whose one operand is its :data:`_CODE` index); usable
+    on a state only where its weights on ``columns`` are 0 or 1."""
+
+    schedule: Schedule
+    aux: np.ndarray
+    tables: np.ndarray
+    columns: np.ndarray
+    const_val: np.ndarray
+    pos_col: np.ndarray
+    neg_col: np.ndarray
+    outputs: np.ndarray
+    structure: bytes
+
+
+def _node_operands(first: int, s: Schedule) -> np.ndarray:
+    """A schedule's operands as nodes instead of rows: a leaf keeps its number, the row of
+    ones stays -1, an inner node's row becomes ``first + k`` (``k``: the schedule node that
+    last wrote that row before the read)."""
+    writer = np.arange(first + s.n_rows + 1)  # a leaf's row is its number
+    out = s.operands.copy()
+    for k in range(len(s.op)):
+        for q in range(s.lo[k], s.hi[k]):
+            if out[q] >= first:
+                out[q] = writer[out[q]]
+        writer[s.dst[k]] = first + k
+    return out
+
+
+def _apply(op: int, vals: list) -> np.ndarray:
+    """One node of the interpreter, on arrays: the same operations in the same order."""
+    if op == _SOP:
+        acc = vals[0] * vals[1]
+        for i in range(2, len(vals), 2):
+            acc = acc + vals[i] * vals[i + 1]
+        return acc
+    if op == _DIV:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            return vals[0] / vals[1]
+    if op == _COMP:
+        return 1.0 - vals[0]
+    acc = vals[0]
+    for v in vals[1:]:
+        acc = acc + v if op == _ADD else acc * v
+    return acc
+
+
+def tabulate(circuit: "Circuit") -> Tabulated | None:
+    """``circuit`` with its nodes of at most :data:`_TABLE_BITS` universe atoms that a larger
+    node (or a label) reads looked up, or None where that would not save enough."""
+    s = circuit.schedule
+    width = s.hi - s.lo
+    total = int(width.sum())
+    if total < _TABLE_MIN_OPERANDS:
+        return None
+    n_const, n_pos = len(circuit.const_val), len(circuit.pos_col)
+    first = n_const + n_pos + len(circuit.neg_col)
+    leaf_col = np.concatenate([np.full(n_const, -1), circuit.pos_col, circuit.neg_col])
+    operands = _node_operands(first, s)
+    n = len(s.op)
+    scope: list[int] = [0] * (first + n)  # a bit per weight column
+    for a in range(n_const, first):
+        scope[a] = 1 << int(leaf_col[a])
+    for k in range(n):
+        m = 0
+        for x in operands[s.lo[k]:s.hi[k]]:
+            if x >= 0:
+                m |= scope[x]
+        scope[first + k] = m
+    bits = np.array([bin(m).count("1") for m in scope[first:]])
+    small = (bits >= 1) & (bits <= _TABLE_BITS)
+    # the small nodes a larger node or a label reads: looked up; the other small nodes: gone
+    looked = np.zeros(n, dtype=bool)
+    for k in np.flatnonzero(~small):
+        for x in operands[s.lo[k]:s.hi[k]]:
+            if x >= first and small[x - first]:
+                looked[x - first] = True
+    inner_outputs = [o for o in _node_outputs(first, s) if o >= first]
+    looked[[o - first for o in inner_outputs if small[o - first]]] = True
+    scopes = sorted({scope[first + k] for k in np.flatnonzero(looked)})
+    if not scopes:
+        return None
+    saved = int(width[small].sum()) - int(looked.sum()) - sum(bin(m).count("1") for m in scopes)
+    if saved < _TABLE_SAVING * total:
+        return None
+    # each scope's index: one leaf per column (its p leaf where it has one), bit i for the
+    # i-th column; the tables: every small node computed for each assignment of the scope
+    leaf_of = {}
+    for a in range(first - 1, n_const - 1, -1):  # (p leaves last: they win)
+        leaf_of[int(leaf_col[a])] = a
+    tables, offset, aux_of, code_leaves = [], 0, {}, {}
+    for m in scopes:
+        cols = [c for c in range(m.bit_length()) if m >> c & 1]
+        code_leaves[m] = [leaf_of[c] for c in cols]
+        assign = (np.arange(1 << len(cols))[:, None] >> np.arange(len(cols))) & 1
+        vals: dict[int, np.ndarray] = {}
+        for a in range(first):
+            c = int(leaf_col[a])
+            if a < n_const:
+                vals[a] = np.full(len(assign), circuit.const_val[a])
+            elif c in cols:
+                bit = assign[:, cols.index(c)].astype(np.float64)
+                # the index's bit is its leaf's value: a p leaf is w, a 1 - p leaf is 1 - w
+                w = bit if leaf_of[c] < n_const + n_pos else 1.0 - bit
+                vals[a] = w if a < n_const + n_pos else 1.0 - w
+        ones = np.ones(len(assign))
+        for k in range(n):
+            if scope[first + k] & ~m == 0:  # (a constant inner node too, if one is read)
+                vals[first + k] = _apply(int(s.op[k]), [ones if x < 0 else vals[x] for x in
+                                                         operands[s.lo[k]:s.hi[k]]])
+                if looked[k] and scope[first + k] == m:
+                    aux_of[k] = offset
+                    tables.append(vals[first + k])
+                    offset += len(assign)
+    # the new nodes: one index per scope, then the schedule's nodes in order, a looked-up one
+    # reading its index, a small one gone
+    new_op, new_ops, new_aux, number = [], [], [], {}
+    code_node = {}
+    for m in scopes:
+        code_node[m] = first + len(new_op)
+        new_op.append(_CODE), new_ops.append(code_leaves[m]), new_aux.append(0)
+    for k in range(n):
+        if looked[k]:
+            number[first + k] = first + len(new_op)
+            new_op.append(_TABLE), new_ops.append([code_node[scope[first + k]]])
+            new_aux.append(aux_of[k])
+        elif not small[k]:
+            number[first + k] = first + len(new_op)
+            new_op.append(int(s.op[k]))
+            new_ops.append([int(number.get(x, x)) for x in operands[s.lo[k]:s.hi[k]]])
+            new_aux.append(0)
+    i64 = lambda x: np.array(x, dtype=np.int64)  # noqa: E731
+    per = i64([len(o) for o in new_ops])
+    hi = np.cumsum(per)
+    flat = i64([x for o in new_ops for x in o])
+    outs = i64([number.get(int(o), int(o)) for o in _node_outputs(first, s)])
+    order = _depth_first(first, hi - per, hi, flat, outs)
+    schedule = _ordered_schedule(first, order, i64(new_op), hi - per, hi, flat, outs)
+    table_data = np.concatenate(tables)
+    return Tabulated(schedule, i64(new_aux)[order], table_data,
+                     i64(sorted({c for m in scopes for c in range(m.bit_length()) if m >> c & 1})),
+                     circuit.const_val, circuit.pos_col, circuit.neg_col, circuit.outputs,
+                     hashlib.sha1(circuit.structure + b"tables" + b"".join(
+                         np.ascontiguousarray(a).tobytes() for a in (
+                             circuit.pos_col, circuit.neg_col, table_data))).digest())
+
+
+def _node_outputs(first: int, s: Schedule) -> list[int]:
+    """A schedule's outputs as nodes (as :func:`_node_operands` numbers them)."""
+    writer = np.arange(first + s.n_rows + 1)
+    for k in range(len(s.op)):
+        writer[s.dst[k]] = first + k
+    return [int(writer[o]) for o in s.outputs]
+
+
 def evaluate_many(jobs: Sequence[tuple[Circuit, np.ndarray]]) -> list[np.ndarray]:
     """Evaluate several (circuit, weights) jobs."""
     return [circuit.evaluate(weights) for circuit, weights in jobs]
@@ -439,7 +625,8 @@ class Library:
     structure (the same rules for each of the agent's cells) share their nodes; each adds only
     its row of leaf constants and weight columns (its *slot*)."""
 
-    def __init__(self) -> None:
+    def __init__(self, tables: bool = True) -> None:
+        self._with_tables = tables  # register circuits' tabulated forms (:func:`tabulate`)
         self._templates: dict[bytes, int] = {}
         self._template_circuits: list[Circuit] = []
         self._slots: list[tuple[int, Circuit]] = []  # slot -> (template, circuit)
@@ -447,12 +634,14 @@ class Library:
         self._cols: list[int] = []
         self._arrays: tuple | None = None
         self._slot_template = np.zeros(0, dtype=np.int64)  # slot -> structure, once built
+        # a circuit's tabulated form (:func:`tabulate`) is a slot of its own, taken by the
+        # states whose weights on its columns are 0 or 1
+        self._tabulated: dict[int, tuple[int, np.ndarray]] = {}  # slot -> (its slot, columns)
 
     def __len__(self) -> int:
-        return len(self._slots)
+        return len(self._slots) - len(self._tabulated)
 
-    def slot(self, circuit: Circuit) -> int:
-        """Register ``circuit``; its slot."""
+    def _add(self, circuit: "Circuit | Tabulated") -> int:
         template = self._templates.get(circuit.structure)
         if template is None:
             template = self._templates[circuit.structure] = len(self._template_circuits)
@@ -460,6 +649,14 @@ class Library:
         self._slots.append((template, circuit))
         self._arrays = None
         return len(self._slots) - 1
+
+    def slot(self, circuit: Circuit) -> int:
+        """Register ``circuit`` (and its tabulated form, where it has one); its slot."""
+        index = self._add(circuit)
+        tabulated = circuit.tabulated if self._with_tables else None
+        if tabulated is not None:
+            self._tabulated[index] = (self._add(tabulated), tabulated.columns)
+        return index
 
     def columns(self, cols: tuple[int, ...]) -> int:
         """The offset of an output-column list (where a circuit's outputs go in a row)."""
@@ -490,8 +687,20 @@ class Library:
         max_rows = max([c.schedule.n_rows for c in templates], default=1)
         operands = cat([c.schedule.operands for c in templates], np.int64)
         operands[operands < 0] = max_rows  # the interpreter's row of ones
+        aux = cat([getattr(c, "aux", np.zeros(len(c.schedule.op), dtype=np.int64))
+                   for c in templates], np.int64)
+        tables = [getattr(c, "tables", np.zeros(0)) for _, c in self._slots]
+        table_off = np.cumsum([0] + [len(t) for t in tables])[:-1]
+        alt = np.full(len(self._slots), -1, dtype=np.int64)
+        col_hi = np.zeros(len(self._slots), dtype=np.int64)
+        for index, (tab, cols) in sorted(self._tabulated.items()):
+            alt[index], col_hi[index] = tab, len(cols)
+        col_hi = np.cumsum(col_hi)
+        route = (alt, col_hi - np.diff(col_hi, prepend=0), col_hi,
+                 cat([cols for _, (_, cols) in sorted(self._tabulated.items())], np.int64))
         return (i64(node_off), cat([c.schedule.op for c in templates], np.int64), node_lo,
-                node_hi, cat([c.schedule.dst for c in templates], np.int64), operands, i64(out_off),
+                node_hi, cat([c.schedule.dst for c in templates], np.int64), aux, operands,
+                i64(out_off),
                 cat([c.schedule.outputs for c in templates], np.int64),
                 i64([len(c.const_val) for c in templates]),
                 i64([len(c.pos_col) for c in templates]),
@@ -500,8 +709,8 @@ class Library:
                 cat([c.const_val for _, c in self._slots], np.float64),
                 cat([c.pos_col for _, c in self._slots], np.int64),
                 cat([c.neg_col for _, c in self._slots], np.int64),
-                max_rows,
-                np.array(self._cols, dtype=np.int64))
+                i64(table_off), cat(tables, np.float64), max_rows,
+                np.array(self._cols, dtype=np.int64), *route)
 
     def evaluate(self, weights: np.ndarray, slots, rows, out_rows, col_offsets, out: np.ndarray
                  ) -> None:
@@ -512,11 +721,8 @@ class Library:
         if self._arrays is None:
             self._arrays = self._build()
         i64 = lambda x: np.asarray(x, dtype=np.int64)  # noqa: E731
-        slots = i64(slots)
-        # the interpreter takes the entries of one circuit structure side by side
-        order = np.argsort(self._slot_template[slots], kind="stable")
-        _interpret(*self._arrays, np.ascontiguousarray(weights, dtype=np.float64), slots, i64(rows),
-                   i64(out_rows), i64(col_offsets), order, out)
+        _interpret(*self._arrays, np.ascontiguousarray(weights, dtype=np.float64), i64(slots),
+                   i64(rows), i64(out_rows), i64(col_offsets), out)
 
 
 #: states evaluated side by side: node values are a [rows, _LANES] block, so each node's
@@ -526,11 +732,14 @@ _LANES = 64
 
 
 @numba.njit(cache=True, nogil=True, error_model="numpy")
-def _interpret(t_node_off, node_op, node_lo, node_hi, node_dst, idx, t_out_off, outputs,
-               t_const, t_pos, t_neg, s_template, s_const, s_pos, s_neg, const, pos, neg,
-               max_rows, cols, weights, e_slot, e_row, e_out_row, e_cols, order,
+def _interpret(t_node_off, node_op, node_lo, node_hi, node_dst, node_aux, idx, t_out_off,
+               outputs, t_const, t_pos, t_neg, s_template, s_const, s_pos, s_neg, const, pos,
+               neg, s_table, tables, max_rows, cols, s_alt, alt_lo, alt_hi, alt_cols, weights,
+               slots, e_row, e_out_row, e_cols,
                out):  # pragma: no cover (compiled; its Python is never run)
-    """The circuit interpreter. Entries in ``order`` (grouped by circuit structure) are taken
+    """The circuit interpreter. An entry whose slot has a tabulated form (``s_alt``) takes
+    it where its weights on the form's columns (``alt_cols[alt_lo[g]:alt_hi[g]]``) are all 0
+    or 1. Entries (grouped by circuit structure, in a stable order) are taken
     up to ``_LANES`` of one structure at a time; node by node in the schedule's order (each
     structure's :func:`_fuse` schedule, topological: node ``u`` writes row ``node_dst[u]``,
     none of its operands), each node computed for all of them. Each state's n-ary sums and
@@ -540,6 +749,20 @@ def _interpret(t_node_off, node_op, node_lo, node_hi, node_dst, idx, t_out_off, 
     of products is multiplied by)."""
     v = np.empty((max_rows + 1, _LANES))
     v[max_rows, :] = 1.0
+    tb = np.zeros(_LANES, dtype=np.int64)  # per state of a group: its slot's tables
+    e_slot = slots.copy()
+    for e in range(e_slot.shape[0]):
+        g = e_slot[e]
+        if g < s_alt.shape[0] and s_alt[g] >= 0:
+            binary = True
+            for q in range(alt_lo[g], alt_hi[g]):
+                w = weights[e_row[e], alt_cols[q]]
+                if w != 0.0 and w != 1.0:
+                    binary = False
+                    break
+            if binary:
+                e_slot[e] = s_alt[g]
+    order = np.argsort(s_template[e_slot], kind="mergesort")
     n_entries = order.shape[0]
     i = 0
     while i < n_entries:
@@ -553,6 +776,7 @@ def _interpret(t_node_off, node_op, node_lo, node_hi, node_dst, idx, t_out_off, 
             e = order[i + b]
             g, r = e_slot[e], e_row[e]
             c0, p0, n0 = s_const[g], s_pos[g], s_neg[g]
+            tb[b] = s_table[g]
             for a in range(nc):
                 v[a, b] = const[c0 + a]
             for a in range(npos):
@@ -615,6 +839,17 @@ def _interpret(t_node_off, node_op, node_lo, node_hi, node_dst, idx, t_out_off, 
             elif op == 3:  # _COMP
                 for b in range(m):
                     v[d, b] = 1.0 - v[s, b]
+            elif op == 5:  # _TABLE: the value its index picks from the state's slot's table
+                a0 = node_aux[u]
+                for b in range(m):
+                    v[d, b] = tables[tb[b] + a0 + np.int64(v[s, b])]
+            elif op == 6:  # _CODE: bit i (a 0 or 1 leaf) times 2^i, summed (exact)
+                for b in range(m):
+                    v[d, b] = v[s, b]
+                for q in range(lo + 1, hi):
+                    s, f = idx[q], float(1 << (q - lo))
+                    for b in range(m):
+                        v[d, b] = v[d, b] + v[s, b] * f
             else:  # an n-ary sum or product, left to right in the node's row
                 for b in range(m):
                     v[d, b] = v[s, b]
@@ -955,8 +1190,9 @@ class CompiledEngine:
 
     def __init__(self, pack: RulePack, max_circuits: int = 512, max_memo: int = 65_536,
                  max_parsed: int = 262_144, disk_cache: "DiskCache | None | bool" = True,
-                 limits: Limits | None = None):
+                 limits: Limits | None = None, tables: bool = True):
         self.pack = pack
+        self.tables = tables  # look a large circuit's small parts up (:func:`tabulate`)
         self.max_circuits = max_circuits
         self.max_memo = max_memo
         self.max_parsed = max_parsed
@@ -973,7 +1209,7 @@ class CompiledEngine:
         self._part_lists: dict[frozenset, list[tuple[tuple[int, ...], Circuit]]] = {}
         self._warned = False
         self._memo: OrderedDict[tuple[str, ...], np.ndarray] = OrderedDict()
-        self._library = Library()  # the circuits in use, for the interpreter
+        self._library = Library(tables)  # the circuits in use, for the interpreter
         self._sightings: OrderedDict[object, int] = OrderedDict()  # deferred circuits' uses
         self._generation = 0
         self.max_slots = 4 * max_circuits + 64  # the library's slots, before it is renewed
@@ -1240,7 +1476,7 @@ class CompiledEngine:
         (bounded like the circuit cache); the facts read, and with them the keys (which name
         facts by id); the keys (a few facts can make many)."""
         if len(self._library) > self.max_slots:
-            self._library = Library()
+            self._library = Library(self.tables)
             self._generation += 1
         if self._generation != self._plans_generation or len(self._plans) >= self.max_circuits:
             self._plans.clear()
