@@ -55,7 +55,7 @@ def touched(engine: compiled.CompiledEngine, batches: list) -> np.ndarray:
     for call in captured_calls(engine, batches):
         args = signature.bind(*call).arguments
         weights = args["weights"]
-        for slot, row in zip(args["e_slot"].tolist(), args["e_row"].tolist()):
+        for slot, row in zip(args["slots"].tolist(), args["e_row"].tolist()):
             circuit = engine._library._slots[slot][1]
             scope = scopes.get(circuit.structure)
             if scope is None:
