@@ -122,11 +122,12 @@ def graceful_rule(value: Any) -> dict[str, str]:
 def _graceful(value: Any, number: Any) -> None:
     if not isinstance(value, (str, dict)):
         raise DioError(f"analysis-plan.yml: version {number}'s graceful is a name or a mapping")
-    for key, given in graceful_rule(value).items():
+    rule = graceful_rule(value)
+    for key, given in rule.items():
         if given not in GRACEFUL.get(key, ()):
             raise DioError(f"analysis-plan.yml: version {number}'s graceful {key} {given!r} is "
                            f"not one of {sorted(GRACEFUL.get(key, ())) or 'the known keys'}")
-    if "measure" not in graceful_rule(value):
+    if "measure" not in rule:
         raise DioError(f"analysis-plan.yml: version {number}'s graceful needs its measure")
 
 

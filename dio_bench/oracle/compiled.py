@@ -372,7 +372,7 @@ def _live(first, node_lo, node_hi, idx, outputs, n_nodes):  # pragma: no cover (
 # atoms are plainly present or absent (weights 0 and 1, what an adapter's facts are), a node
 # whose inputs are a few atoms takes one of 2^k values; a node of at most _TABLE_BITS atoms that
 # a larger node reads is computed once per assignment when the circuit is registered (by the
-# interpreter's own operations, in its order: the same bits) and looked up per state, and the
+# interpreter itself, :func:`_node_values`: the same bits) and looked up per state, and the
 # small nodes below it are not computed at all. On movers_jam.pl's circuit, whose nodes of at
 # most 4 atoms (one cell's movers) hold 0.44 of its operands, that is most of the saving.
 _TABLE, _CODE = 5, 6  # the interpreter's table lookup and its index (a sum of bits times 2^i)
@@ -399,36 +399,37 @@ class Tabulated(NamedTuple):
     structure: bytes
 
 
-def _node_operands(first: int, s: Schedule) -> np.ndarray:
-    """A schedule's operands as nodes instead of rows: a leaf keeps its number, the row of
-    ones stays -1, an inner node's row becomes ``first + k`` (``k``: the schedule node that
-    last wrote that row before the read)."""
+def _as_nodes(first: int, s: Schedule) -> tuple[np.ndarray, np.ndarray]:
+    """A schedule's operands and outputs as nodes instead of rows: a leaf keeps its number,
+    the row of ones stays -1, an inner node's row becomes ``first + k`` (``k``: the schedule
+    node that last wrote that row before the read)."""
     writer = np.arange(first + s.n_rows + 1)  # a leaf's row is its number
-    out = s.operands.copy()
+    operands = s.operands.copy()
     for k in range(len(s.op)):
         for q in range(s.lo[k], s.hi[k]):
-            if out[q] >= first:
-                out[q] = writer[out[q]]
+            if operands[q] >= first:
+                operands[q] = writer[operands[q]]
         writer[s.dst[k]] = first + k
+    return operands, writer[s.outputs]
+
+
+def _node_values(circuit: "Circuit", operands: np.ndarray, nodes: np.ndarray,
+                 weights: np.ndarray) -> np.ndarray:
+    """``[rows of weights, nodes]``: the values of ``circuit``'s schedule nodes ``nodes``
+    (numbered as :func:`_as_nodes` numbers them, ``operands`` its result) on ``weights``,
+    computed by the interpreter itself: a schedule of the same nodes that outputs those. (A
+    :class:`Tabulated` without tables is such a schedule with the circuit's leaves.)"""
+    s = circuit.schedule
+    first = len(circuit.const_val) + len(circuit.pos_col) + len(circuit.neg_col)
+    schedule = _depth_first_schedule(first, s.op, s.lo, s.hi, operands, nodes)
+    view = Tabulated(schedule, np.zeros(len(schedule.op), dtype=np.int64), np.zeros(0),
+                     np.zeros(0, dtype=np.int64), circuit.const_val, circuit.pos_col,
+                     circuit.neg_col, nodes, circuit.structure + b"nodes")
+    library = Library(tables=False)
+    n = len(weights)
+    out = np.empty((n, len(nodes)))
+    library.evaluate(weights, [library.slot(view)] * n, range(n), range(n), None, out)
     return out
-
-
-def _apply(op: int, vals: list) -> np.ndarray:
-    """One node of the interpreter, on arrays: the same operations in the same order."""
-    if op == _SOP:
-        acc = vals[0] * vals[1]
-        for i in range(2, len(vals), 2):
-            acc = acc + vals[i] * vals[i + 1]
-        return acc
-    if op == _DIV:
-        with np.errstate(divide="ignore", invalid="ignore"):
-            return vals[0] / vals[1]
-    if op == _COMP:
-        return 1.0 - vals[0]
-    acc = vals[0]
-    for v in vals[1:]:
-        acc = acc + v if op == _ADD else acc * v
-    return acc
 
 
 def tabulate(circuit: "Circuit") -> Tabulated | None:
@@ -442,7 +443,7 @@ def tabulate(circuit: "Circuit") -> Tabulated | None:
     n_const, n_pos = len(circuit.const_val), len(circuit.pos_col)
     first = n_const + n_pos + len(circuit.neg_col)
     leaf_col = np.concatenate([np.full(n_const, -1), circuit.pos_col, circuit.neg_col])
-    operands = _node_operands(first, s)
+    operands, outputs = _as_nodes(first, s)
     n = len(s.op)
     scope: list[int] = [0] * (first + n)  # a bit per weight column
     for a in range(n_const, first):
@@ -461,8 +462,7 @@ def tabulate(circuit: "Circuit") -> Tabulated | None:
         for x in operands[s.lo[k]:s.hi[k]]:
             if x >= first and small[x - first]:
                 looked[x - first] = True
-    inner_outputs = [o for o in _node_outputs(first, s) if o >= first]
-    looked[[o - first for o in inner_outputs if small[o - first]]] = True
+    looked[[o - first for o in outputs if o >= first and small[o - first]]] = True
     scopes = sorted({scope[first + k] for k in np.flatnonzero(looked)})
     if not scopes:
         return None
@@ -470,34 +470,32 @@ def tabulate(circuit: "Circuit") -> Tabulated | None:
     if saved < _TABLE_SAVING * total:
         return None
     # each scope's index: one leaf per column (its p leaf where it has one), bit i for the
-    # i-th column; the tables: every small node computed for each assignment of the scope
+    # i-th column, the bit being that leaf's value (w for a p leaf, 1 - w for a 1 - p leaf);
+    # a row of weights per scope and assignment of its columns (the others 0: no looked-up
+    # node of the scope reads them)
     leaf_of = {}
     for a in range(first - 1, n_const - 1, -1):  # (p leaves last: they win)
         leaf_of[int(leaf_col[a])] = a
-    tables, offset, aux_of, code_leaves = [], 0, {}, {}
+    code_leaves, weights = {}, []
     for m in scopes:
         cols = [c for c in range(m.bit_length()) if m >> c & 1]
         code_leaves[m] = [leaf_of[c] for c in cols]
-        assign = (np.arange(1 << len(cols))[:, None] >> np.arange(len(cols))) & 1
-        vals: dict[int, np.ndarray] = {}
-        for a in range(first):
-            c = int(leaf_col[a])
-            if a < n_const:
-                vals[a] = np.full(len(assign), circuit.const_val[a])
-            elif c in cols:
-                bit = assign[:, cols.index(c)].astype(np.float64)
-                # the index's bit is its leaf's value: a p leaf is w, a 1 - p leaf is 1 - w
-                w = bit if leaf_of[c] < n_const + n_pos else 1.0 - bit
-                vals[a] = w if a < n_const + n_pos else 1.0 - w
-        ones = np.ones(len(assign))
-        for k in range(n):
-            if scope[first + k] & ~m == 0:  # (a constant inner node too, if one is read)
-                vals[first + k] = _apply(int(s.op[k]), [ones if x < 0 else vals[x] for x in
-                                                         operands[s.lo[k]:s.hi[k]]])
-                if looked[k] and scope[first + k] == m:
-                    aux_of[k] = offset
-                    tables.append(vals[first + k])
-                    offset += len(assign)
+        for j in range(1 << len(cols)):
+            w = np.zeros(len(circuit.params))
+            for i, c in enumerate(cols):
+                bit = (j >> i) & 1
+                w[c] = bit if leaf_of[c] < n_const + n_pos else 1 - bit
+            weights.append(w)
+    looked_nodes = np.flatnonzero(looked)
+    values = _node_values(circuit, operands, first + looked_nodes, np.array(weights))
+    tables, aux_of, row = [], {}, 0
+    for m in scopes:
+        size = 1 << bin(m).count("1")
+        for i, k in enumerate(looked_nodes.tolist()):
+            if scope[first + k] == m:
+                aux_of[k] = sum(len(t) for t in tables)
+                tables.append(values[row:row + size, i])
+        row += size
     # the new nodes: one index per scope, then the schedule's nodes in order, a looked-up one
     # reading its index, a small one gone
     new_op, new_ops, new_aux, number = [], [], [], {}
@@ -519,7 +517,7 @@ def tabulate(circuit: "Circuit") -> Tabulated | None:
     per = i64([len(o) for o in new_ops])
     hi = np.cumsum(per)
     flat = i64([x for o in new_ops for x in o])
-    outs = i64([number.get(int(o), int(o)) for o in _node_outputs(first, s)])
+    outs = i64([number.get(int(o), int(o)) for o in outputs])
     order = _depth_first(first, hi - per, hi, flat, outs)
     schedule = _ordered_schedule(first, order, i64(new_op), hi - per, hi, flat, outs)
     table_data = np.concatenate(tables)
@@ -529,14 +527,6 @@ def tabulate(circuit: "Circuit") -> Tabulated | None:
                      hashlib.sha1(circuit.structure + b"tables" + b"".join(
                          np.ascontiguousarray(a).tobytes() for a in (
                              circuit.pos_col, circuit.neg_col, table_data))).digest())
-
-
-def _node_outputs(first: int, s: Schedule) -> list[int]:
-    """A schedule's outputs as nodes (as :func:`_node_operands` numbers them)."""
-    writer = np.arange(first + s.n_rows + 1)
-    for k in range(len(s.op)):
-        writer[s.dst[k]] = first + k
-    return [int(writer[o]) for o in s.outputs]
 
 
 def evaluate_many(jobs: Sequence[tuple[Circuit, np.ndarray]]) -> list[np.ndarray]:
@@ -633,10 +623,9 @@ class Library:
         self._columns: dict[tuple[int, ...], int] = {}  # output columns -> offset in _cols
         self._cols: list[int] = []
         self._arrays: tuple | None = None
-        self._slot_template = np.zeros(0, dtype=np.int64)  # slot -> structure, once built
         # a circuit's tabulated form (:func:`tabulate`) is a slot of its own, taken by the
         # states whose weights on its columns are 0 or 1
-        self._tabulated: dict[int, tuple[int, np.ndarray]] = {}  # slot -> (its slot, columns)
+        self._tabulated: dict[int, int] = {}  # slot -> its tabulated form's slot
 
     def __len__(self) -> int:
         return len(self._slots) - len(self._tabulated)
@@ -655,7 +644,7 @@ class Library:
         index = self._add(circuit)
         tabulated = circuit.tabulated if self._with_tables else None
         if tabulated is not None:
-            self._tabulated[index] = (self._add(tabulated), tabulated.columns)
+            self._tabulated[index] = self._add(tabulated)
         return index
 
     def columns(self, cols: tuple[int, ...]) -> int:
@@ -679,38 +668,36 @@ class Library:
                                     else np.zeros(0, dtype))
         node_lo = cat([c.schedule.lo + off for c, off in zip(templates, idx_off)], np.int64)
         node_hi = cat([c.schedule.hi + off for c, off in zip(templates, idx_off)], np.int64)
-        self._slot_template = i64([t for t, _ in self._slots])
-        slot_off = {k: [0] for k in ("const", "pos", "neg")}
-        for _, c in self._slots:
-            for k, a in (("const", c.const_val), ("pos", c.pos_col), ("neg", c.neg_col)):
+        tables = [getattr(c, "tables", np.zeros(0)) for _, c in self._slots]  # (tabulated)
+        slot_off = {k: [0] for k in ("const", "pos", "neg", "tables")}
+        for (_, c), t in zip(self._slots, tables):
+            for k, a in (("const", c.const_val), ("pos", c.pos_col), ("neg", c.neg_col),
+                         ("tables", t)):
                 slot_off[k].append(slot_off[k][-1] + len(a))
         max_rows = max([c.schedule.n_rows for c in templates], default=1)
         operands = cat([c.schedule.operands for c in templates], np.int64)
         operands[operands < 0] = max_rows  # the interpreter's row of ones
         aux = cat([getattr(c, "aux", np.zeros(len(c.schedule.op), dtype=np.int64))
                    for c in templates], np.int64)
-        tables = [getattr(c, "tables", np.zeros(0)) for _, c in self._slots]
-        table_off = np.cumsum([0] + [len(t) for t in tables])[:-1]
-        alt = np.full(len(self._slots), -1, dtype=np.int64)
-        col_hi = np.zeros(len(self._slots), dtype=np.int64)
-        for index, (tab, cols) in sorted(self._tabulated.items()):
-            alt[index], col_hi[index] = tab, len(cols)
-        col_hi = np.cumsum(col_hi)
-        route = (alt, col_hi - np.diff(col_hi, prepend=0), col_hi,
-                 cat([cols for _, (_, cols) in sorted(self._tabulated.items())], np.int64))
+        # per slot: its tabulated form's slot (-1: none) and the columns that must be 0 or 1
+        alt = [self._tabulated.get(index, -1) for index in range(len(self._slots))]
+        alt_cols = [self._slots[a][1].columns if a >= 0 else np.zeros(0, np.int64) for a in alt]
+        alt_hi = np.cumsum([len(c) for c in alt_cols], dtype=np.int64)
+        alt_lo = alt_hi - i64([len(c) for c in alt_cols])
         return (i64(node_off), cat([c.schedule.op for c in templates], np.int64), node_lo,
                 node_hi, cat([c.schedule.dst for c in templates], np.int64), aux, operands,
                 i64(out_off),
                 cat([c.schedule.outputs for c in templates], np.int64),
                 i64([len(c.const_val) for c in templates]),
                 i64([len(c.pos_col) for c in templates]),
-                i64([len(c.neg_col) for c in templates]), self._slot_template,
+                i64([len(c.neg_col) for c in templates]), i64([t for t, _ in self._slots]),
                 i64(slot_off["const"][:-1]), i64(slot_off["pos"][:-1]), i64(slot_off["neg"][:-1]),
                 cat([c.const_val for _, c in self._slots], np.float64),
                 cat([c.pos_col for _, c in self._slots], np.int64),
                 cat([c.neg_col for _, c in self._slots], np.int64),
-                i64(table_off), cat(tables, np.float64), max_rows,
-                np.array(self._cols, dtype=np.int64), *route)
+                i64(slot_off["tables"][:-1]), cat(tables, np.float64), max_rows,
+                np.array(self._cols, dtype=np.int64), i64(alt), alt_lo, alt_hi,
+                cat(alt_cols, np.int64))
 
     def evaluate(self, weights: np.ndarray, slots, rows, out_rows, col_offsets, out: np.ndarray
                  ) -> None:
@@ -753,7 +740,7 @@ def _interpret(t_node_off, node_op, node_lo, node_hi, node_dst, node_aux, idx, t
     e_slot = slots.copy()
     for e in range(e_slot.shape[0]):
         g = e_slot[e]
-        if g < s_alt.shape[0] and s_alt[g] >= 0:
+        if s_alt[g] >= 0:
             binary = True
             for q in range(alt_lo[g], alt_hi[g]):
                 w = weights[e_row[e], alt_cols[q]]
