@@ -537,11 +537,12 @@ def evaluate_many(jobs: Sequence[tuple[Circuit, np.ndarray]]) -> list[np.ndarray
 @numba.njit(cache=True, nogil=True)
 def _layout(ids, counts, fact_cols, fact_probs, width):  # pragma: no cover (compiled)
     """A batch's facts (``ids``, ``counts[s]`` of state ``s``, in order) -> ``(plain,
-    weights, present, key_ids, per_row)``: which states are plain ground facts (a fact of
-    column -3 is not); per plain state (a row), its universe atoms' weights and presence
+    weights, present, key_ids, per_row, per)``: which states are plain ground facts (a fact
+    of column -3 is not); per plain state (a row), its universe atoms' weights and presence
     (an atom given twice: two independent facts, P = 1 - (1 - p1)(1 - p2), in fact order),
-    and its key facts' ids (``per_row[r]`` of row ``r``, in order). Column -2 (a predicate
-    the pack never mentions) is skipped."""
+    and its key facts' ids (``per_row[r]`` of row ``r``, in order); ``per``: the number of
+    key facts every row has, -1 if rows differ. Column -2 (a predicate the pack never
+    mentions) is skipped."""
     n = counts.shape[0]
     plain = np.ones(n, dtype=np.bool_)
     j = 0
@@ -577,14 +578,21 @@ def _layout(ids, counts, fact_cols, fact_probs, width):  # pragma: no cover (com
                 per_row[r] += 1
             j += 1
         r += 1
-    return plain, weights, present, key_ids[:n_keys], per_row
+    per = per_row[0] if n_rows else 0
+    for r in range(n_rows):
+        if per_row[r] != per:
+            per = -1
+            break
+    return plain, weights, present, key_ids[:n_keys], per_row, per
 
 
 @numba.njit(cache=True, nogil=True)
-def _entries(plan_of, plan_slots, plan_offsets, n_plans):  # pragma: no cover (compiled)
+def _entries(plan_of, plan_slots, plan_offsets, plan_parts, known):  # pragma: no cover
     """The interpreter's entries of a batch: per row ``r`` with a plan (``plan_of[r] >= 0``)
-    and circuit ``k`` of its plan, the circuit's slot, the row and the output offset; and
-    which plans are used."""
+    and circuit ``k`` of its plan, the circuit's slot, the row and the output offset; the
+    plans used whose circuit is the key's own (not parts), in plan order (the circuit cache
+    marks them recently used); and two counters: the circuits of the plans used that were
+    made before this batch (``< known``), and the rows whose plan is made of parts."""
     n = 0
     for r in range(plan_of.shape[0]):
         if plan_of[r] >= 0:
@@ -594,19 +602,35 @@ def _entries(plan_of, plan_slots, plan_offsets, n_plans):  # pragma: no cover (c
     e_slot = np.empty(n, dtype=np.int64)
     e_row = np.empty(n, dtype=np.int64)
     e_offset = np.empty(n, dtype=np.int64)
-    used = np.zeros(n_plans, dtype=np.bool_)
+    used = np.zeros(plan_slots.shape[0], dtype=np.bool_)
+    part_rows = 0
     e = 0
     for r in range(plan_of.shape[0]):
         plan = plan_of[r]
         if plan >= 0:
             used[plan] = True
+            part_rows += plan_parts[plan]
             for k in range(plan_slots.shape[1]):
                 if plan_slots[plan, k] >= 0:
                     e_slot[e] = plan_slots[plan, k]
                     e_row[e] = r
                     e_offset[e] = plan_offsets[plan, k]
                     e += 1
-    return e_slot, e_row, e_offset, used
+    hits = 0
+    n_whole = 0
+    for plan in range(used.shape[0]):
+        if used[plan]:
+            if plan < known:
+                for k in range(plan_slots.shape[1]):
+                    hits += plan_slots[plan, k] >= 0
+            n_whole += not plan_parts[plan]
+    whole = np.empty(n_whole, dtype=np.int64)
+    w = 0
+    for plan in range(used.shape[0]):
+        if used[plan] and not plan_parts[plan]:
+            whole[w] = plan
+            w += 1
+    return e_slot, e_row, e_offset, whole, hits, part_rows
 
 
 class Library:
@@ -1409,12 +1433,14 @@ class CompiledEngine:
         else:  # (no call per state when the memo is off: the fact lists are the keys)
             todo, memo_keys, states = range(len(batch)), batch, batch
         plain, row_keys, weights, atoms = self._read(states)
-        for s in np.flatnonzero(~plain).tolist():  # not plain ground facts
-            i = todo[s]
-            out[i] = self._reference.query(states[s])
-            stats["fallbacks"] += 1
-            self._remember(memo_keys[i], out[i])
-        rows = [todo[s] for s in np.flatnonzero(plain).tolist()]  # a weights row's batch index
+        rows = todo  # a weights row's batch index
+        if len(row_keys) < len(states):
+            for s in np.flatnonzero(~plain).tolist():  # not plain ground facts
+                i = todo[s]
+                out[i] = self._reference.query(states[s])
+                stats["fallbacks"] += 1
+                self._remember(memo_keys[i], out[i])
+            rows = [todo[s] for s in np.flatnonzero(plain).tolist()]
         known = len(self._plan_keys)  # the plans made before this batch
         plan_of = list(map(self._plans.get, row_keys))
         jobs, job_members = [], []
@@ -1430,21 +1456,20 @@ class CompiledEngine:
         # every other state, through the interpreter: an entry per state and circuit of its
         # plan (slot, output offset)
         plan_of = np.array(plan_of, dtype=np.int64)
-        e_slot, e_row, e_offset, used = _entries(plan_of, self._plan_slots, self._plan_offsets,
-                                                 len(self._plan_keys))
-        used = np.flatnonzero(used)
-        from_parts = self._plan_parts[used]
-        old = used[used < known]
-        stats["circuit_hits"] += int(np.count_nonzero(self._plan_slots[old] >= 0))
-        stats["part_states"] += int(np.count_nonzero(self._plan_parts[plan_of[plan_of >= 0]]))
+        e_slot, e_row, e_offset, whole, hits, part_rows = _entries(
+            plan_of, self._plan_slots, self._plan_offsets, self._plan_parts, known)
+        stats["circuit_hits"] += hits
+        stats["part_states"] += part_rows
         circuits = self._circuits
-        for plan in used[~from_parts].tolist():  # recently used, as a lookup marks it
+        for plan in whole.tolist():  # recently used, as a lookup marks it
             if self._plan_keys[plan] in circuits:
                 circuits.move_to_end(self._plan_keys[plan])
         t0 = time.perf_counter()
         if e_row.size:
-            self._library.evaluate(weights, e_slot, e_row, np.array(rows, dtype=np.int64)[e_row],
-                                   e_offset, out)
+            # (a row's batch index: itself where the batch is its rows, as without the memo)
+            out_rows = e_row if rows is todo and isinstance(todo, range) else np.array(
+                rows, dtype=np.int64)[e_row]
+            self._library.evaluate(weights, e_slot, e_row, out_rows, e_offset, out)
             if self.max_memo > 0:
                 for r in np.flatnonzero(plan_of >= 0).tolist():
                     self._remember(memo_keys[rows[r]], out[rows[r]])
@@ -1550,12 +1575,11 @@ class CompiledEngine:
             for j in np.flatnonzero(ids < 0).tolist():
                 fid = get(facts[j])
                 ids[j] = self._parse(facts[j]) if fid is None else fid
-        plain, weights, present, k_ids, per_row = _layout(
+        plain, weights, present, k_ids, per_row, per = _layout(
             ids, counts, self._fact_cols, self._fact_probs, max(len(self._universe), 1))
         k_ids = k_ids.tolist()
         n_rows = len(per_row)
-        if n_rows and per_row.min() == per_row.max():  # as many in every state: one zip
-            per = int(per_row[0])
+        if per >= 0:  # as many in every state: one zip
             rows_ids = list(zip(*[iter(k_ids)] * per)) if per else [()] * n_rows
         else:
             ends = np.cumsum(per_row).tolist()
