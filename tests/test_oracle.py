@@ -124,6 +124,22 @@ def test_circuit_cache_is_bounded():
     assert s["deferred"] == 4 and s["fallbacks"] == 4
 
 
+def test_a_circuit_answered_through_its_plan_counts_as_recently_used():
+    """A key whose plan answers it (no lookup in the circuit cache) is marked recently used,
+    so the circuit evicted next is the least recently used one, not the oldest compiled."""
+    pack = RulePack.from_string(THREATS + "dio_key(wind/1).\n"
+                                "crash :- wind(strong), obstacle(O), move(O, up).\n")
+    engine = CompiledEngine(pack, max_circuits=3, max_memo=0, disk_cache=False)
+    state = {w: [f"wind({w}).", "obstacle(1)."] for w in ("calm", "strong", "gusty", "still")}
+    engine.query_batch([state["calm"], state["strong"]])  # two circuits, two plans
+    engine.query_batch([state["calm"]])  # through its plan: now the most recently used
+    engine.query_batch([state["gusty"]])
+    engine.query_batch([state["still"]])  # a fourth circuit: "strong" is evicted
+    engine.query_batch([state["calm"]])  # still cached
+    s = engine.stats()
+    assert s["compilations"] == 4 and s["evictions"] == 1 and s["circuit_hits"] >= 1
+
+
 def test_the_facts_and_keys_read_are_bounded():
     """The facts met and the keys made of them are kept between batches, up to
     ``max_parsed`` each (renewed between batches): a few facts can make many keys."""
