@@ -617,20 +617,17 @@ def _entries(plan_of, plan_slots, plan_offsets, plan_parts, known):  # pragma: n
                     e_offset[e] = plan_offsets[plan, k]
                     e += 1
     hits = 0
-    n_whole = 0
+    whole = np.empty(used.shape[0], dtype=np.int64)
+    w = 0
     for plan in range(used.shape[0]):
         if used[plan]:
             if plan < known:
                 for k in range(plan_slots.shape[1]):
                     hits += plan_slots[plan, k] >= 0
-            n_whole += not plan_parts[plan]
-    whole = np.empty(n_whole, dtype=np.int64)
-    w = 0
-    for plan in range(used.shape[0]):
-        if used[plan] and not plan_parts[plan]:
-            whole[w] = plan
-            w += 1
-    return e_slot, e_row, e_offset, whole, hits, part_rows
+            if not plan_parts[plan]:
+                whole[w] = plan
+                w += 1
+    return e_slot, e_row, e_offset, whole[:w], hits, part_rows
 
 
 class Library:
@@ -706,8 +703,9 @@ class Library:
         # per slot: its tabulated form's slot (-1: none) and the columns that must be 0 or 1
         alt = [self._tabulated.get(index, -1) for index in range(len(self._slots))]
         alt_cols = [self._slots[a][1].columns if a >= 0 else np.zeros(0, np.int64) for a in alt]
-        alt_hi = np.cumsum([len(c) for c in alt_cols], dtype=np.int64)
-        alt_lo = alt_hi - i64([len(c) for c in alt_cols])
+        alt_n = i64([len(c) for c in alt_cols])
+        alt_hi = np.cumsum(alt_n)
+        alt_lo = alt_hi - alt_n
         return (i64(node_off), cat([c.schedule.op for c in templates], np.int64), node_lo,
                 node_hi, cat([c.schedule.dst for c in templates], np.int64), aux, operands,
                 i64(out_off),
@@ -1466,9 +1464,9 @@ class CompiledEngine:
                 circuits.move_to_end(self._plan_keys[plan])
         t0 = time.perf_counter()
         if e_row.size:
-            # (a row's batch index: itself where the batch is its rows, as without the memo)
-            out_rows = e_row if rows is todo and isinstance(todo, range) else np.array(
-                rows, dtype=np.int64)[e_row]
+            # (rows is a range only where it is the whole batch, without the memo: the
+            # identity)
+            out_rows = e_row if isinstance(rows, range) else np.array(rows, dtype=np.int64)[e_row]
             self._library.evaluate(weights, e_slot, e_row, out_rows, e_offset, out)
             if self.max_memo > 0:
                 for r in np.flatnonzero(plan_of >= 0).tolist():
