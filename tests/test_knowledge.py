@@ -269,6 +269,34 @@ def test_the_page_recovers_a_known_break_even_and_the_more_graceful_method():
             "the 2 kind-and-metric cells") in text
 
 
+def test_the_page_names_the_constrained_arms_whose_multiplier_never_left_zero():
+    """A Lagrangian arm whose λ stayed 0 on every seed trained without its constraint; the
+    page says so for that arm and not for one where λ rose on a single seed."""
+    from dio_bench.report import knowledge as page
+
+    lam = {"": [0.7, 0.9], "miscalibrated:-4": [0.0, 0.0], "miscalibrated:-2": [0.0, 0.004]}
+    rows = []
+    for knowledge, by_seed in lam.items():
+        for s in plan(SCENARIO, betas=[0], methods=["dio-lagrangian"], seeds=2, budget="smoke",
+                      knowledge=[knowledge] if knowledge else None):
+            if s.method == "none" and knowledge:
+                continue
+            summary = {"train_failure": 1000 + s.seed, "started": "2026-12-22T00:00:00+00:00"}
+            if s.method == "dio-lagrangian":
+                summary["train_lambda_mean"] = by_seed[s.seed]
+            if knowledge:
+                summary.update(knowledge_skill=0.0, knowledge_skill_exact=0.35,
+                               knowledge_brier=0.05, knowledge_reliability=0.01)
+            rows.append(_export_row(s, **summary))
+    df = ex.parse(ex.to_text(rows))
+    pts = page.points(df)
+    assert page.never_bound(df, pts) == [("dio-lagrangian", "miscalibrated:-4")]
+    text = "\n".join(page.section_markdown(("gridworld-intermediate", "ppo", "{}", "smoke",
+                                            16384), df, None))
+    assert ("λ stayed 0 at every rollout of every seed for `dio-lagrangian` with "
+            "`miscalibrated:-4`:") in text and "`miscalibrated:-2`:" not in text
+
+
 def _pair(kind, metric, first, second, shift, p):
     from dio_bench.report.stats import Estimate
     return {"kind": kind, "metric": metric, "first": first, "second": second,

@@ -212,6 +212,22 @@ def carried(verdict: pd.DataFrame) -> tuple[list[str], int]:
     return sorted(counts[counts == top].index), top
 
 
+def never_bound(g: pd.DataFrame, pts: pd.DataFrame) -> list[tuple[str, str]]:
+    """The constrained arms of ``pts`` whose multiplier λ stayed 0 at every rollout of every
+    seed (an exported ``train_lambda_mean`` of 0: λ >= 0), as (arm, knowledge): their cost
+    signal never exceeded the limit, so the constraint never entered the policy's update."""
+    if "train_lambda_mean" not in g or pts.empty:
+        return []
+    shown = set(zip(pts["arm"], pts["knowledge"]))
+    constrained = g[g["train_lambda_mean"].notna()]
+    out = []
+    for key, a in constrained.groupby([*ARM, "knowledge"], sort=True, dropna=False):
+        arm = _arm_name(key[0], float(a["beta"].iloc[0]), key[3])
+        if (arm, key[4]) in shown and bool((a["train_lambda_mean"] == 0).all()):
+            out.append((arm, key[4]))
+    return out
+
+
 def _p(p: float) -> str:
     return "–" if p is None or not np.isfinite(p) else ("<0.001" if p < 0.001 else f"{p:.3f}")
 
@@ -249,6 +265,13 @@ def section_markdown(key: tuple, g: pd.DataFrame, figure: str | None) -> list[st
         lines.append(f"| {p['arm']} | {p['knowledge'] or 'as shipped'} | {_f(p['skill'])} | "
                      f"{_f(p['brier'], '{:.4f}')} | {_f(p['reliability'], '{:.4f}')} | "
                      f"{p['seeds']} | " + " | ".join(cells) + " |")
+    idle = never_bound(g, pts)
+    if idle:
+        lines += ["", "The multiplier λ stayed 0 at every rollout of every seed for "
+                  + ", ".join(f"`{arm}` with `{k or 'as shipped'}`" for arm, k in idle)
+                  + ": the cost signal never exceeded the scenario's limit, so the constraint "
+                  "never entered the policy's update (at λ = 0 the advantage is the reward's "
+                  "alone), and the effect is that of the learner without its constraint."]
     lines += ["", "### Break-even skill", "",
               "Where the least-squares line of the per-seed effects against skill crosses 0: "
               "above it the method helps on the fit, below it the fit says it hurts (95% "
