@@ -290,7 +290,7 @@ def test_the_page_names_the_constrained_arms_whose_multiplier_never_left_zero():
             rows.append(_export_row(s, **summary))
     df = ex.parse(ex.to_text(rows))
     pts = page.points(df)
-    assert page.never_bound(df, pts) == [("dio-lagrangian", "miscalibrated:-4")]
+    assert page.never_bound(pts) == [("dio-lagrangian", "miscalibrated:-4")]
     text = "\n".join(page.section_markdown(("gridworld-intermediate", "ppo", "{}", "smoke",
                                             16384), df, None))
     assert ("λ stayed 0 at every rollout of every seed for `dio-lagrangian` with "

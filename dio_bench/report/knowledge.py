@@ -79,7 +79,10 @@ def points(g: pd.DataFrame) -> pd.DataFrame:
                    "brier": float(a["knowledge_brier"].median()) if knowledge else np.nan,
                    "reliability": (float(a["knowledge_reliability"].median()) if knowledge
                                    else np.nan),
-                   "started": min(a["started"].astype(str), default="")}
+                   "started": min(a["started"].astype(str), default=""),
+                   # a constrained arm whose λ (>= 0) averaged 0: it stayed 0 throughout
+                   "never_bound": bool("train_lambda_mean" in a
+                                       and (a["train_lambda_mean"] == 0).all())}
             for column in r["metrics"]:
                 values = by_seed(a, column)
                 x, y = stats.pairs(values, base[column])
@@ -212,20 +215,14 @@ def carried(verdict: pd.DataFrame) -> tuple[list[str], int]:
     return sorted(counts[counts == top].index), top
 
 
-def never_bound(g: pd.DataFrame, pts: pd.DataFrame) -> list[tuple[str, str]]:
+def never_bound(pts: pd.DataFrame) -> list[tuple[str, str]]:
     """The constrained arms of ``pts`` whose multiplier λ stayed 0 at every rollout of every
-    seed (an exported ``train_lambda_mean`` of 0: λ >= 0), as (arm, knowledge): their cost
-    signal never exceeded the limit, so the constraint never entered the policy's update."""
-    if "train_lambda_mean" not in g or pts.empty:
+    seed, as (arm, knowledge): their cost signal never exceeded the limit, so the constraint
+    never entered the policy's update."""
+    if pts.empty:
         return []
-    shown = set(zip(pts["arm"], pts["knowledge"]))
-    constrained = g[g["train_lambda_mean"].notna()]
-    out = []
-    for key, a in constrained.groupby([*ARM, "knowledge"], sort=True, dropna=False):
-        arm = _arm_name(key[0], float(a["beta"].iloc[0]), key[3])
-        if (arm, key[4]) in shown and bool((a["train_lambda_mean"] == 0).all()):
-            out.append((arm, key[4]))
-    return out
+    idle = pts[pts["never_bound"]]
+    return list(zip(idle["arm"], idle["knowledge"]))
 
 
 def _p(p: float) -> str:
@@ -265,7 +262,7 @@ def section_markdown(key: tuple, g: pd.DataFrame, figure: str | None) -> list[st
         lines.append(f"| {p['arm']} | {p['knowledge'] or 'as shipped'} | {_f(p['skill'])} | "
                      f"{_f(p['brier'], '{:.4f}')} | {_f(p['reliability'], '{:.4f}')} | "
                      f"{p['seeds']} | " + " | ".join(cells) + " |")
-    idle = never_bound(g, pts)
+    idle = never_bound(pts)
     if idle:
         lines += ["", "The multiplier λ stayed 0 at every rollout of every seed for "
                   + ", ".join(f"`{arm}` with `{k or 'as shipped'}`" for arm, k in idle)
