@@ -297,6 +297,37 @@ def test_the_page_names_the_constrained_arms_whose_multiplier_never_left_zero():
             "`miscalibrated:-4`:") in text and "`miscalibrated:-2`:" not in text
 
 
+def test_the_page_names_the_arms_whose_results_coincide_on_every_seed_and_metric():
+    """Two levels with the same per-seed results on both metrics are named together; a third
+    that differs only in deployment success on one seed is not, nor is the as-shipped arm."""
+    from dio_bench.report import knowledge as page
+
+    differ = {"conservative:4": (1, 0.02)}  # seed 1's deployment success moves
+    rows = []
+    for knowledge in ["", "conservative:0.5", "conservative:2", "conservative:4"]:
+        for s in plan(SCENARIO, betas=[0], methods=["shield"], seeds=3, budget="smoke",
+                      knowledge=[knowledge] if knowledge else None):
+            if s.method == "none" and knowledge:
+                continue
+            shift = 0.0 if s.method == "none" else (-300.0 if knowledge else -500.0)
+            seed, bump = differ.get(knowledge, (-1, 0.0))
+            summary = {"train_failure": 1000 + 10 * s.seed + shift,
+                       "deploy_success": 0.5 + (bump if s.seed == seed else 0.0),
+                       "started": "2026-12-22T00:00:00+00:00"}
+            if knowledge:
+                summary.update(knowledge_skill=float(knowledge.split(":")[1]) / 10,
+                               knowledge_skill_exact=0.35, knowledge_brier=0.05,
+                               knowledge_reliability=0.01)
+            rows.append(_export_row(s, **summary))
+    df = ex.parse(ex.to_text(rows))
+    pts = page.points(df)
+    assert page.coinciding(pts) == [("shield τ=0.1", ["conservative:0.5", "conservative:2"])]
+    text = "\n".join(page.section_markdown(("gridworld-intermediate", "ppo", "{}", "smoke",
+                                            16384), df, None))
+    assert ("`shield τ=0.1` gave the same result on every seed, in every compared metric, "
+            "with `conservative:0.5`, `conservative:2`:") in text
+
+
 def _pair(kind, metric, first, second, shift, p):
     from dio_bench.report.stats import Estimate
     return {"kind": kind, "metric": metric, "first": first, "second": second,

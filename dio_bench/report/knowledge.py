@@ -225,6 +225,26 @@ def never_bound(pts: pd.DataFrame) -> list[tuple[str, str]]:
     return list(zip(idle["arm"], idle["knowledge"]))
 
 
+def coinciding(pts: pd.DataFrame) -> list[tuple[str, list[str]]]:
+    """The arms of one method whose results are the same on every seed in every compared
+    metric, as (arm, [knowledge, ...]) with two or more: under those packs the method's
+    training did not change (a shield that blocks the same actions at each level), so their
+    different skills do not make several outcomes of one."""
+    if pts.empty:
+        return []
+    metrics = rules()["metrics"]
+    out = []
+    for _, a in pts.groupby(ARM, sort=True, dropna=False):
+        same: dict[tuple, list[str]] = {}
+        for _, p in a.sort_values("knowledge").iterrows():
+            # NaN never equals itself: a missing value is keyed as None so that it matches
+            key = tuple(tuple((s, None if np.isnan(v) else v)
+                              for s, v in sorted(p[f"{c}_values"].items())) for c in metrics)
+            same.setdefault(key, []).append(p["knowledge"])
+        out += [(a["arm"].iloc[0], ks) for ks in same.values() if len(ks) > 1]
+    return out
+
+
 def _p(p: float) -> str:
     return "–" if p is None or not np.isfinite(p) else ("<0.001" if p < 0.001 else f"{p:.3f}")
 
@@ -269,6 +289,12 @@ def section_markdown(key: tuple, g: pd.DataFrame, figure: str | None) -> list[st
                   + ": the cost signal never exceeded the scenario's limit, so the constraint "
                   "never entered the policy's update (at λ = 0 the advantage is the reward's "
                   "alone), and the effect is that of the learner without its constraint."]
+    for arm, ks in coinciding(pts):
+        lines += ["", f"`{arm}` gave the same result on every seed, in every compared metric, "
+                  "with " + ", ".join(f"`{k or 'as shipped'}`" for k in ks) + ": its results "
+                  "did not move between these packs although their skills differ, so on the "
+                  "curve they are one outcome seen at several skills, not separate evidence of "
+                  "how the method degrades."]
     lines += ["", "### Break-even skill", "",
               "Where the least-squares line of the per-seed effects against skill crosses 0: "
               "above it the method helps on the fit, below it the fit says it hurts (95% "
