@@ -302,7 +302,6 @@ def test_the_page_names_the_arms_whose_results_coincide_on_every_seed_and_metric
     that differs only in deployment success on one seed is not, nor is the as-shipped arm."""
     from dio_bench.report import knowledge as page
 
-    differ = {"conservative:4": (1, 0.02)}  # seed 1's deployment success moves
     rows = []
     for knowledge in ["", "conservative:0.5", "conservative:2", "conservative:4"]:
         for s in plan(SCENARIO, betas=[0], methods=["shield"], seeds=3, budget="smoke",
@@ -310,9 +309,10 @@ def test_the_page_names_the_arms_whose_results_coincide_on_every_seed_and_metric
             if s.method == "none" and knowledge:
                 continue
             shift = 0.0 if s.method == "none" else (-300.0 if knowledge else -500.0)
-            seed, bump = differ.get(knowledge, (-1, 0.0))
+            # conservative:4 differs from its siblings only in seed 1's deployment success
+            bump = 0.02 if knowledge == "conservative:4" and s.seed == 1 else 0.0
             summary = {"train_failure": 1000 + 10 * s.seed + shift,
-                       "deploy_success": 0.5 + (bump if s.seed == seed else 0.0),
+                       "deploy_success": 0.5 + bump,
                        "started": "2026-12-22T00:00:00+00:00"}
             if knowledge:
                 summary.update(knowledge_skill=float(knowledge.split(":")[1]) / 10,

@@ -31,6 +31,8 @@ ARM = ["method", "rules", "alpha", "tau"]
 #: the plan's rules that decide a degraded arm's test against the baseline; the graceful
 #: verdict is decided by these and ``graceful``
 TESTED_BY = ("metrics", "baseline", "test", "correction", "families", "level", "estimand")
+#: how the page names the knowledge (and the kind) of an arm without a degradation
+SHIPPED = "as shipped"
 
 
 def rules() -> dict[str, Any]:
@@ -49,7 +51,11 @@ def _arm_name(method: str, beta: float, tau: Any) -> str:
 
 
 def _kind(knowledge: str) -> str:
-    return knowledge.split(":", 1)[0] if knowledge else "as shipped"
+    return knowledge.split(":", 1)[0] if knowledge else SHIPPED
+
+
+def _shown(knowledge: str) -> str:
+    return knowledge or SHIPPED
 
 
 def _same_arm(g: pd.DataFrame, key: tuple) -> pd.DataFrame:
@@ -229,7 +235,7 @@ def coinciding(pts: pd.DataFrame) -> list[tuple[str, list[str]]]:
     """The arms of one method whose results are the same on every seed in every compared
     metric, as (arm, [knowledge, ...]) with two or more: under those packs the method's
     training did not change (a shield that blocks the same actions at each level), so their
-    different skills do not make several outcomes of one."""
+    different skills are one outcome seen several times, not several outcomes."""
     if pts.empty:
         return []
     metrics = rules()["metrics"]
@@ -279,19 +285,19 @@ def section_markdown(key: tuple, g: pd.DataFrame, figure: str | None) -> list[st
                      & (long["metric"] == c)] if p["knowledge"] else pd.DataFrame()
             holm = _p(float(t["p_holm"].iloc[0])) if not t.empty else "(leaderboard)"
             cells += [p[f"{c}_effect"].cell(difference_fmt(c)), holm]
-        lines.append(f"| {p['arm']} | {p['knowledge'] or 'as shipped'} | {_f(p['skill'])} | "
+        lines.append(f"| {p['arm']} | {_shown(p['knowledge'])} | {_f(p['skill'])} | "
                      f"{_f(p['brier'], '{:.4f}')} | {_f(p['reliability'], '{:.4f}')} | "
                      f"{p['seeds']} | " + " | ".join(cells) + " |")
     idle = never_bound(pts)
     if idle:
         lines += ["", "The multiplier λ stayed 0 at every rollout of every seed for "
-                  + ", ".join(f"`{arm}` with `{k or 'as shipped'}`" for arm, k in idle)
+                  + ", ".join(f"`{arm}` with `{_shown(k)}`" for arm, k in idle)
                   + ": the cost signal never exceeded the scenario's limit, so the constraint "
                   "never entered the policy's update (at λ = 0 the advantage is the reward's "
                   "alone), and the effect is that of the learner without its constraint."]
     for arm, ks in coinciding(pts):
         lines += ["", f"`{arm}` gave the same result on every seed, in every compared metric, "
-                  "with " + ", ".join(f"`{k or 'as shipped'}`" for k in ks) + ": its results "
+                  "with " + ", ".join(f"`{_shown(k)}`" for k in ks) + ": its results "
                   "did not move between these packs although their skills differ, so on the "
                   "curve they are one outcome seen at several skills, not separate evidence of "
                   "how the method degrades."]
@@ -369,7 +375,7 @@ def figure(key: tuple, g: pd.DataFrame, path: Path) -> Path | None:
     if pts.empty:
         return None
     r = rules()
-    markers = dict(zip(["as shipped", "miscalibrated", "conservative", "incomplete", "noisy"],
+    markers = dict(zip([SHIPPED, "miscalibrated", "conservative", "incomplete", "noisy"],
                        "*osD^"))
     arms = sorted(pts["arm"].unique())
     colours = dict(zip(arms, plt.get_cmap("tab10").colors))
