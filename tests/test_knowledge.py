@@ -269,6 +269,18 @@ def test_the_page_recovers_a_known_break_even_and_the_more_graceful_method():
             "the 2 kind-and-metric cells") in text
 
 
+def test_a_break_even_above_a_perfect_forecast_is_marked_as_out_of_reach():
+    """Skill cannot exceed 1, so a fitted crossing above it is marked as one no pack reaches;
+    a crossing below 1, or a fit with no crossing, is shown as it is."""
+    from dio_bench.report.knowledge import even_cell
+
+    beyond = even_cell({"why": "", "point": 17.033, "low": 10.13, "high": 36.656})
+    assert beyond.startswith("17.033 [10.130, 36.656]: above 1") and "no pack reaches" in beyond
+    assert even_cell({"why": "", "point": 0.814, "low": 0.779, "high": 1.2}) == (
+        "0.814 [0.779, 1.200]")
+    assert even_cell({"why": "fewer than 3 skill levels"}) == "fewer than 3 skill levels"
+
+
 def test_the_page_names_the_constrained_arms_whose_multiplier_never_left_zero():
     """A Lagrangian arm whose λ stayed 0 on every seed trained without its constraint; the
     page says so for that arm and not for one where λ rose on a single seed."""

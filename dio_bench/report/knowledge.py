@@ -158,6 +158,19 @@ def break_even(pts: pd.DataFrame, arm: str, column: str) -> dict[str, Any]:
             "replicates": len(reps), "why": ""}
 
 
+def even_cell(b: dict[str, Any]) -> str:
+    """A break-even skill as the page's table shows it: the reason there is none, or the
+    crossing with its interval, marked where it lies above 1."""
+    if b["why"]:
+        return b["why"]
+    cell = f"{b['point']:.3f} [{_f(b['low'])}, {_f(b['high'])}]"
+    # skill is 1 - Brier / the base rate's Brier, so no pack scores above 1 (a perfect
+    # forecast): a crossing beyond it is one the fit says no pack's skill reaches
+    if b["point"] > 1:
+        cell += ": above 1, a perfect forecast's skill, so on this fit no pack reaches it"
+    return cell
+
+
 def graceful(pts: pd.DataFrame) -> pd.DataFrame:
     """Per kind and metric, every pair of methods compared on their per-seed loss (degraded
     minus as shipped, averaged over the kind's levels), Holm over a kind's pairs."""
@@ -309,8 +322,7 @@ def section_markdown(key: tuple, g: pd.DataFrame, figure: str | None) -> list[st
     for arm in sorted(pts["arm"].unique()):
         cells = []
         for c in r["metrics"]:
-            b = break_even(pts, arm, c)
-            cells.append(b["why"] or f"{b['point']:.3f} [{_f(b['low'])}, {_f(b['high'])}]")
+            cells.append(even_cell(break_even(pts, arm, c)))
         lines.append(f"| {arm} | " + " | ".join(cells) + " |")
     grace = graceful(pts)
     lines += ["", "### Which method degrades most gracefully", ""]
