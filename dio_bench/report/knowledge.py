@@ -163,9 +163,9 @@ def even_cell(b: dict[str, Any]) -> str:
     crossing with its interval, marked where it lies above 1."""
     if b["why"]:
         return b["why"]
-    cell = f"{b['point']:.3f} [{_f(b['low'])}, {_f(b['high'])}]"
-    # skill is 1 - Brier / the base rate's Brier, so no pack scores above 1 (a perfect
-    # forecast): a crossing beyond it is one the fit says no pack's skill reaches
+    cell = f"{_f(b['point'])} [{_f(b['low'])}, {_f(b['high'])}]"
+    # skill is 1 - Brier / the base rate's Brier (`Calibration.skill`), so no pack scores
+    # above 1 (a perfect forecast): a crossing beyond it is one no pack's skill reaches
     if b["point"] > 1:
         cell += ": above 1, a perfect forecast's skill, so on this fit no pack reaches it"
     return cell
